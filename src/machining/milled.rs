@@ -3,10 +3,13 @@
 //! cone leaves in valleys — the paper's spurious central highlight (§5) — and the scallops
 //! between scan lines.
 //!
-//! Frame: the raster covers the panel [0, size_x]×[0, size_y] from the G-code origin, and its
-//! heights are in the **design's z** (G-code z + `Toolpath::top_mm`), so it compares
-//! directly with [`super::surface_raster`]. Uncut stock stays at the stock top (the design's
-//! top, G-code Z = 0).
+//! Frame: the raster is **one period** of the panel from the G-code origin: sample (i, j) at
+//! (i·dx, j·dy) for i < nx, j < ny, with nx·dx = size_x (x = size_x is x = 0 again, as the
+//! tracer's `SimSurface::Raster` reads it). The panel is periodic (the drop-cutter treats the
+//! tile so), so the envelope near an edge also takes the cuts of the positions across the
+//! opposite edge. Heights are in the **design's z** (G-code z + `Toolpath::top_mm`), so they
+//! compare directly with [`super::surface_raster`]. Uncut stock stays at the stock top (the
+//! design's top, G-code Z = 0).
 
 use super::dropcutter::Cutter;
 use super::{grid_spacing, invalid, Axis, MachiningError, Pass, Toolpath};
@@ -215,9 +218,9 @@ fn envelope_at(g: &PosGrid, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
     best
 }
 
-/// The as-milled surface on a raster of spacing ≤ `step_mm` over the panel (edges
-/// included), heights in the design's z. Raster rows run in parallel, each independently, so
-/// the result does not depend on the thread count.
+/// The as-milled surface on a raster of spacing ≤ `step_mm`, one period of the panel (the
+/// edge x = size is not repeated), heights in the design's z. Raster rows run in parallel,
+/// each independently, so the result does not depend on the thread count.
 pub fn milled_surface(
     toolpath: &Toolpath,
     tool: &Tool,
@@ -231,9 +234,8 @@ pub fn milled_surface(
     if !(sx > 0.0 && sy > 0.0) {
         return Err(invalid("toolpath", "empty panel"));
     }
-    let (ix, dx) = grid_spacing(sx, step_mm);
-    let (iy, dy) = grid_spacing(sy, step_mm);
-    let (nx, ny) = (ix + 1, iy + 1);
+    let (nx, dx) = grid_spacing(sx, step_mm);
+    let (ny, dy) = grid_spacing(sy, step_mm);
     if (nx as f64) * (ny as f64) > 2.0e9 {
         return Err(invalid(
             "raster step",
@@ -246,6 +248,18 @@ pub fn milled_surface(
         .filter_map(|p| pos_grid(p, &c))
         .collect();
     let top = toolpath.top_mm;
+    // Periodic copies of the panel matter only within the widest radius a position can
+    // still cut from the stock top.
+    let reach = grids
+        .iter()
+        .map(|g| c.radius_for_depth(-g.z.iter().cloned().fold(0.0, f64::min)))
+        .fold(0.0, f64::max);
+    let shifts = |v: f64, size: f64| {
+        [(-size, v >= size - reach), (0.0, true), (size, v <= reach)]
+            .into_iter()
+            .filter(|s| s.1)
+            .map(move |s| v + s.0)
+    };
     let mut z = vec![0f32; nx * ny];
     z.par_chunks_mut(nx).enumerate().for_each(|(j, row)| {
         let y = j as f64 * dy;
@@ -253,7 +267,11 @@ pub fn milled_surface(
             let x = i as f64 * dx;
             let mut best = 0.0; // uncut stock top
             for g in &grids {
-                best = envelope_at(g, &c, x, y, best);
+                for yy in shifts(y, sy) {
+                    for xx in shifts(x, sx) {
+                        best = envelope_at(g, &c, xx, yy, best);
+                    }
+                }
             }
             *out = (best + top) as f32;
         }
@@ -276,7 +294,8 @@ mod tests {
     use rand::SeedableRng;
     use rand_pcg::Pcg64;
 
-    /// Brute force: min over every position of every pass of z + profile(r).
+    /// Brute force: min over every position of every pass and its periodic copies of
+    /// z + profile(r).
     fn brute(tp: &Toolpath, tool: &Tool, x: f64, y: f64) -> f64 {
         let reach = match tool.shape {
             ToolShape::Cone { .. } => tool.max_radius_mm,
@@ -285,10 +304,14 @@ mod tests {
             }
         };
         let mut best = 0.0f64;
+        let [sx, sy] = tp.size_mm;
         for pt in tp.passes.iter().flat_map(|p| p.lines.iter().flatten()) {
-            let r = (pt[0] - x).hypot(pt[1] - y);
-            if r <= reach {
-                best = best.min(pt[2] + tool.profile(r));
+            // The panel is periodic: every position also cuts at its copies.
+            for (kx, ky) in (-1..=1).flat_map(|a| (-1..=1).map(move |b| (a, b))) {
+                let r = (pt[0] + kx as f64 * sx - x).hypot(pt[1] + ky as f64 * sy - y);
+                if r <= reach {
+                    best = best.min(pt[2] + tool.profile(r));
+                }
             }
         }
         best + tp.top_mm

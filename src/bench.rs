@@ -320,7 +320,7 @@ fn bench_raytrace(d: &Design, quick: bool) -> Res<()> {
         rayon::current_num_threads(),
         r.multi_bounce_fraction
     );
-    let raster = raytrace::rasterize_facets(&d.facets, 1200, 1200);
+    let raster = crate::verify::rasterize_facets(&d.facets, 1200, 1200);
     let t = Instant::now();
     let r = no_progress(|p| {
         raytrace::simulate(

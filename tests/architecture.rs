@@ -343,11 +343,7 @@ const PENDING_CYCLES: &[(&str, &str, &str, &str)] = &[(
 
 /// Files over the limit that another issue owns and is splitting. Each entry must still
 /// be over it (the test fails once it is split, so the list only shrinks).
-const PENDING_SPLITS: &[(&str, &str)] = &[
-    ("src/machining/dropcutter.rs", "issue 10"),
-    ("src/verify/raytrace.rs", "issue 11"),
-    ("src/design/target.rs", "issue 11"),
-];
+const PENDING_SPLITS: &[(&str, &str)] = &[("src/machining/dropcutter.rs", "issue 10")];
 
 #[test]
 fn the_cycle_finder_finds_cycles() {

@@ -21,7 +21,10 @@ pub enum Mapping {
     ParabolicReflect,
     /// Pixels are mirror-facet slopes directly: pixel (u, v) ↔ (p, q) = −(u, v)·extent.
     Slope,
-    /// Orthographic view of a sphere under a headlight; pixel radius ρ = sin θ_h.
+    /// A picture of a sphere of the finished material with the light at the camera
+    /// (orthographic); pixel radius ρ = sin θ_h. Unlike the parabolic maps, a spot at +u
+    /// means facets tilted toward −u (the sphere's own normal is already tilted to +u).
+    /// Pixel values are the picture's brightness: the facet density is value × cos θ_h.
     LitSphere,
 }
 
@@ -103,8 +106,10 @@ pub enum TargetSpec {
         #[schemars(range(min = 0.01, max = 45.0))]
         width_deg: f64,
     },
-    /// A measured isotropic or anisotropic BRDF in MERL `.binary` format; the half-angle
-    /// slice near θ_d = 0 is the target.
+    /// A measured isotropic or anisotropic BRDF in MERL `.binary` format; the specular part
+    /// of the half-angle slice near θ_d = 0 is the target (the diffuse floor, the median
+    /// over θ_h ≥ 45°, and the tail below 1e-3 of the peak are dropped; report.json
+    /// `target.measured` says how much).
     Measured {
         /// Path of the `.binary` file, relative to the project file.
         path: String,

@@ -105,6 +105,10 @@ pub struct Target {
     /// Fraction of the target's mass beyond the slope limit that was dropped.
     pub clipped_fraction: f64,
     pub max_slope_deg: f64,
+    /// For a measured (MERL) target: the diffuse floor and tail left out of its specular
+    /// part (`null` for other targets).
+    #[schemars(required)]
+    pub measured: Option<crate::design::target::MeasuredSplit>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -251,15 +255,36 @@ pub struct FidelityPair {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Fidelity {
-    /// Sliced Wasserstein-1 distance to the reference, degrees of reflection angle.
+    /// Sliced Wasserstein-1 distance to the reference, degrees of reflection angle (a lower
+    /// bound: a pure shift reads 2/π of itself).
     pub w1_deg: f64,
     /// Sliced W1 to the user's target moved by the recentring correction, degrees.
     #[schemars(required)]
     pub w1_to_target_deg: Option<f64>,
-    /// Σ |a − b| of the normalised distributions (0 = identical, 2 = disjoint).
+    /// Exact Wasserstein-1 distance to the reference, degrees, between the distributions
+    /// coarsened to 16² blocks plus the rim (light beyond the grid), by min-cost flow.
+    pub w1_exact_deg: f64,
+    /// Σ |a − b| of the normalised distributions over the grid and the rim (0 = identical,
+    /// 2 = disjoint); light that left the grid counts against the reference.
     pub l1: f64,
+    /// The L1 two runs of the same surface with different seeds show (odd vs even ray
+    /// blocks, scaled to the full ray count); `null` with fewer than two ray blocks.
+    #[schemars(required)]
+    pub l1_noise_floor: Option<f64>,
+    /// Fraction of the reflected energy that left beyond the fidelity grid.
+    pub outside_fraction: f64,
     /// Fraction of reflected energy in the central cone around the specular direction.
     pub central_energy: f64,
+    /// The reference's energy fraction in the same cone.
+    pub reference_central_energy: f64,
+    /// `central_energy − reference_central_energy`: the central highlight nobody asked for.
+    pub central_excess: f64,
+    /// Fraction of the reference a tilted light cannot show (0 for light from above).
+    pub reference_dropped: f64,
+    /// Energy per ray shadowed or masked by the base lobe's micro-geometry.
+    pub masked: f64,
+    /// Energy per ray still trapped after the last bounce.
+    pub truncated: f64,
     /// Fraction of reflected energy inside the reference's support.
     pub support_energy: f64,
     pub multi_bounce_fraction: f64,

@@ -1,39 +1,70 @@
 //! Fidelity of a simulated reflection against a reference (DESIGN.md "simulate": normalised
 //! L1 and a transport distance between simulated and target distributions).
 //!
-//! The reference is the recentred MFD forward-convolved with the base lobe, binned like the
-//! simulation's exit grid. Distances in degrees are measured in the *reflection-angle
-//! plane*: slope-space cell (p, q) holds light reflected by a mirror facet (p, q) under
-//! vertical light, whose direction has polar angle θ_r = 2·atan|(p, q)| and the azimuth of
-//! (−p, −q); it maps to the point θ_r·(cos φ, sin φ) in degrees.
+//! Every figure here is a function of the simulation and of **the reference grid it is
+//! given**, whatever that reference is (the pipeline's `reference` stage decides). The
+//! reference is a slope-space distribution of the surface as it should reflect *vertical*
+//! light; [`reference_view`] turns it into what the detectors should see under the
+//! simulation's actual light (the identity for vertical light).
+//!
+//! Distances in degrees are measured in the *angle plane* of exit directions (see
+//! `detector`): for vertical light, slope-space cell (p, q) holds light reflected by a mirror
+//! facet (p, q), whose direction has polar angle θ_r = 2·atan|(p, q)| and the azimuth of
+//! (−p, −q); it maps to θ_r·(cos φ, sin φ). Light that left beyond the fidelity grid is in
+//! the rim bins and counts in L1 and W1 where it really went.
 
-use super::raytrace::{SimResult, SPECULAR_BIN_DEG};
+use super::detector::{angle_bin, cone_fraction, Exitant, HIST_BINS};
+use super::exact_w1::exact_w1;
+use super::raytrace::SimResult;
 use crate::transport::{sliced_w1, Weighted};
 use crate::types::SlopeGrid;
+use glam::DVec3;
 
 /// Projection directions of the sliced W1 (a lower bound of the exact W1).
 pub const W1_DIRECTIONS: usize = 128;
-/// Coarse grid size for the exact W1 ([`Fidelity::w1_coarse_exact_deg`]).
+/// Coarse grid size for the exact W1 ([`Fidelity::w1_exact_deg`]).
 pub const COARSE_N: usize = 16;
+/// Rim bins merged per side for the exact W1 (2 × 2 rim bins: 10° sectors, 4° rings).
+const COARSE_RIM: usize = 2;
+/// Sub-samples per cell side when the reference is mapped to exit directions.
+const VIEW_SUB: usize = 4;
 
 /// How close a simulated reflection is to the reference.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Fidelity {
-    /// Sliced Wasserstein-1 distance in degrees of reflection angle between the binned
-    /// simulated exit distribution and the reference, each normalised to mass 1.
+    /// Sliced Wasserstein-1 distance in degrees of reflection angle between the simulated
+    /// exit distribution (grid and rim) and the reference, each normalised to mass 1. A
+    /// lower bound: for a pure shift it reads 2/π ≈ 0.64 of the shift.
     pub w1_deg: f64,
     /// Exact W1 (degrees) between the two distributions coarsened to at most
-    /// [`COARSE_N`]² cells (each coarse cell a point mass at its mass-weighted angle-plane
-    /// centroid), by min-cost flow. Not a bound on the fine W1, but no slicing either.
-    pub w1_coarse_exact_deg: f64,
-    /// Σ |a/Σa − b/Σb| over the common binning (0 = identical, 2 = disjoint).
+    /// [`COARSE_N`]² grid blocks plus merged rim bins (each a point mass at its
+    /// mass-weighted angle-plane centroid), by min-cost flow. Reads a pure shift as the
+    /// shift; its resolution is the coarse block (not a bound on the fine W1).
+    pub w1_exact_deg: f64,
+    /// Σ |a/Σa − b/Σb| over the grid cells and the rim bins (0 = identical, 2 = disjoint);
+    /// light that left the grid counts against the reference.
     pub l1: f64,
+    /// The L1 two runs of the same surface with different seeds show: the L1 between the
+    /// odd and even ray blocks (two independently seeded halves), ÷ √2 for the full ray
+    /// count (Monte-Carlo noise ∝ N^−½). A perfect simulation's L1 to the reference is
+    /// about this ÷ √2. `None` with fewer than two ray blocks.
+    pub l1_noise_floor: Option<f64>,
+    /// Fraction of the reflected energy that left beyond the fidelity grid (in the rim).
+    pub outside_fraction: f64,
     /// Fraction of reflected energy that lands in the reference's support (cells above
     /// 1e-3·max, dilated by one cell).
     pub support_energy: f64,
     /// Fraction of reflected energy within the central cone around the macro specular
     /// direction (the paper's spurious central highlight shows up here).
     pub central_energy: f64,
+    /// The reference's fraction in the same cone.
+    pub reference_central_energy: f64,
+    /// `central_energy − reference_central_energy`: the highlight the design did not ask
+    /// for (negative when the cone is darker than asked).
+    pub central_excess: f64,
+    /// Fraction of the reference the light cannot show (tilted light only: facets facing
+    /// away from it, reflections below the horizon).
+    pub reference_dropped: f64,
     /// Fraction of reflected energy that bounced at least twice.
     pub multi_bounce_fraction: f64,
 }
@@ -104,22 +135,6 @@ pub fn support_mask(g: &SlopeGrid) -> Vec<bool> {
     out
 }
 
-/// Fraction of the specular-angle histogram's energy within `cone_deg`, interpolating
-/// linearly inside the partial bin.
-pub fn cone_fraction(hist: &[f64], cone_deg: f64) -> f64 {
-    let total: f64 = hist.iter().sum();
-    if total <= 0.0 {
-        return 0.0;
-    }
-    let x = (cone_deg / SPECULAR_BIN_DEG).max(0.0);
-    let full = (x.floor() as usize).min(hist.len());
-    let mut e: f64 = hist[..full].iter().sum();
-    if full < hist.len() {
-        e += hist[full] * (x - full as f64);
-    }
-    e / total
-}
-
 /// The grid summed into at most `coarse`² blocks of cells; each non-empty block becomes a
 /// point mass at the mass-weighted centroid of its cells' angle-plane points.
 pub fn coarse_points(g: &SlopeGrid, coarse: usize) -> Vec<Weighted> {
@@ -146,126 +161,113 @@ pub fn coarse_points(g: &SlopeGrid, coarse: usize) -> Vec<Weighted> {
         .collect()
 }
 
-/// Exact W1 (Euclidean ground distance) between two weighted point sets, each normalised
-/// to mass 1: successive shortest paths on the bipartite transport graph with Dijkstra on
-/// reduced costs (dense, O((n+m)²) per augmentation). Meant for a few hundred points.
-pub fn exact_w1(a: &[Weighted], b: &[Weighted]) -> f64 {
-    let (ta, tb): (f64, f64) = (a.iter().map(|x| x.1).sum(), b.iter().map(|x| x.1).sum());
-    if ta <= 0.0 || tb <= 0.0 {
-        return 0.0;
-    }
-    let (na, nb) = (a.len(), b.len());
-    let cost = |i: usize, j: usize| {
-        let (x, y) = (a[i].0, b[j].0);
-        (x[0] - y[0]).hypot(x[1] - y[1])
-    };
-    let mut supply: Vec<f64> = a.iter().map(|x| x.1 / ta).collect();
-    let mut demand: Vec<f64> = b.iter().map(|x| x.1 / tb).collect();
-    let mut flow = vec![0.0; na * nb];
-    // Potentials: sources 0..na, sinks na..na+nb.
-    let mut pot = vec![0.0; na + nb];
-    let eps = 1e-13;
-    let mut total = 0.0;
-    let mut dist = vec![0.0; na + nb];
-    let mut prev = vec![usize::MAX; na + nb];
-    let mut done = vec![false; na + nb];
-    for _ in 0..(4 * (na + nb) * (na + nb) + 16) {
-        if supply.iter().all(|&s| s <= eps) || demand.iter().all(|&d| d <= eps) {
-            break;
-        }
-        dist.iter_mut().for_each(|d| *d = f64::INFINITY);
-        prev.iter_mut().for_each(|p| *p = usize::MAX);
-        done.iter_mut().for_each(|d| *d = false);
-        for i in 0..na {
-            if supply[i] > eps {
-                dist[i] = 0.0;
-            }
-        }
-        // Dense Dijkstra over reduced costs c + π(u) − π(v) ≥ 0.
-        let mut target = usize::MAX;
-        loop {
-            let mut u = usize::MAX;
-            let mut best = f64::INFINITY;
-            for (v, &d) in dist.iter().enumerate() {
-                if !done[v] && d < best {
-                    best = d;
-                    u = v;
-                }
-            }
-            if u == usize::MAX {
-                break;
-            }
-            done[u] = true;
-            if u >= na && demand[u - na] > eps {
-                target = u;
-                break;
-            }
-            if u < na {
-                for j in 0..nb {
-                    let v = na + j;
-                    if done[v] {
-                        continue;
-                    }
-                    let rc = (cost(u, j) + pot[u] - pot[v]).max(0.0);
-                    if best + rc < dist[v] {
-                        dist[v] = best + rc;
-                        prev[v] = u;
-                    }
-                }
-            } else {
-                let j = u - na;
-                for i in 0..na {
-                    if done[i] || flow[i * nb + j] <= eps {
-                        continue;
-                    }
-                    let rc = (-cost(i, j) + pot[u] - pot[i]).max(0.0);
-                    if best + rc < dist[i] {
-                        dist[i] = best + rc;
-                        prev[i] = u;
-                    }
-                }
-            }
-        }
-        if target == usize::MAX {
-            break;
-        }
-        let dt = dist[target];
-        for v in 0..na + nb {
-            pot[v] += dist[v].min(dt);
-        }
-        // Bottleneck along the path (sink ← … ← source).
-        let mut amount = demand[target - na];
-        let mut v = target;
-        while prev[v] != usize::MAX {
-            let u = prev[v];
-            if u >= na {
-                amount = amount.min(flow[v * nb + (u - na)]);
-            }
-            v = u;
-        }
-        amount = amount.min(supply[v]);
-        supply[v] -= amount;
-        demand[target - na] -= amount;
-        let mut v = target;
-        while prev[v] != usize::MAX {
-            let u = prev[v];
-            if u < na {
-                flow[u * nb + (v - na)] += amount;
-                total += amount * cost(u, v - na);
-            } else {
-                flow[v * nb + (u - na)] -= amount;
-                total -= amount * cost(v, u - na);
-            }
-            v = u;
-        }
-    }
-    total
+/// An exit distribution as weighted angle-plane points: every non-empty cell at its
+/// centre and every rim bin at its centroid.
+pub fn exitant_points(e: &Exitant) -> Vec<Weighted> {
+    let mut pts = angle_plane_points(&e.grid);
+    pts.extend(e.rim.points(1));
+    pts
 }
 
-/// Compare a simulation with the reference grid (same `n` and `extent` as `sim.exit`).
+/// Exact W1 (degrees) between two exit distributions on the coarse grid (see
+/// [`Fidelity::w1_exact_deg`]).
+pub fn exact_w1_deg(a: &Exitant, b: &Exitant) -> f64 {
+    let pts = |e: &Exitant| {
+        let mut v = coarse_points(&e.grid, COARSE_N);
+        v.extend(e.rim.points(COARSE_RIM));
+        v
+    };
+    exact_w1(&pts(a), &pts(b))
+}
+
+/// What the detectors should see of a reference.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReferenceView {
+    /// The reference binned like the simulation's exit distribution.
+    pub exit: Exitant,
+    /// Its energy by angle from the macro specular direction (the simulation's bins).
+    pub specular_hist: Vec<f64>,
+    /// Fraction of the reference the light cannot show (see [`Fidelity::reference_dropped`]).
+    pub dropped: f64,
+}
+
+/// The reference — a slope-space distribution of how the surface should reflect vertical
+/// light — as seen under light from `light` (towards the light, z up).
+///
+/// Each cell is sub-sampled ([`VIEW_SUB`]² points, mass spread evenly); a mirror facet of
+/// slopes s (normal n) sends the light to r = 2(n·l)n − l and intercepts a share
+/// (n·l)/(n_z·l_z) of it (its projected area; the shares of a zero-mean distribution
+/// average to 1). Facets facing away from the light and reflections below the horizon are
+/// dropped: that is shadowing the reference cannot predict. For vertical light every
+/// sub-sample lands in its own cell: the view is the reference itself.
+pub fn reference_view(
+    reference: &SlopeGrid,
+    light: [f64; 3],
+) -> Result<ReferenceView, FidelityError> {
+    let l = DVec3::from_array(light);
+    if !(l.is_finite() && l.length() > 0.0 && l.z > 0.0) {
+        return Err(FidelityError::Invalid(
+            "light must be a finite direction above the surface",
+        ));
+    }
+    let l = l.normalize();
+    let vertical = (l - DVec3::Z).length() < 1e-12;
+    let spec_dir = DVec3::new(-l.x, -l.y, l.z);
+    let g = reference;
+    let mut exit = Exitant::zeros(g.n, g.extent);
+    let mut hist = vec![0.0; HIST_BINS];
+    let (mut kept, mut total) = (0.0, 0.0);
+    let c = g.cell();
+    let h = c / VIEW_SUB as f64;
+    for j in 0..g.n {
+        for i in 0..g.n {
+            let m = g.mass[j * g.n + i];
+            if m <= 0.0 {
+                continue;
+            }
+            total += m;
+            let (pc, qc) = g.center(i, j);
+            let w = m / (VIEW_SUB * VIEW_SUB) as f64;
+            for b in 0..VIEW_SUB {
+                for a in 0..VIEW_SUB {
+                    let p = pc - 0.5 * c + (a as f64 + 0.5) * h;
+                    let q = qc - 0.5 * c + (b as f64 + 0.5) * h;
+                    let n = DVec3::new(-p, -q, 1.0).normalize();
+                    let nl = n.dot(l);
+                    let r = 2.0 * nl * n - l;
+                    if nl <= 0.0 || r.z <= 0.0 {
+                        continue;
+                    }
+                    let e = w * nl / (n.z * l.z);
+                    // Vertical light: the sub-sample's own cell, free of rounding at edges.
+                    if vertical {
+                        exit.grid.mass[j * g.n + i] += e;
+                    } else {
+                        exit.add_direction(r, e);
+                    }
+                    hist[angle_bin(r, spec_dir)] += e;
+                    kept += e;
+                }
+            }
+        }
+    }
+    Ok(ReferenceView {
+        exit,
+        specular_hist: hist,
+        dropped: if total > 0.0 {
+            (1.0 - kept / total).max(0.0)
+        } else {
+            0.0
+        },
+    })
+}
+
+/// Compare a simulation with the reference grid (same `n` and `extent` as `sim.exit`),
+/// the simulation lit from `light` (direction towards the light).
 pub fn fidelity(
     sim: &SimResult,
     reference: &SlopeGrid,
+    light: [f64; 3],
     central_cone_deg: f64,
 ) -> Result<Fidelity, FidelityError> {
     let a = &sim.exit;
@@ -291,29 +293,27 @@ pub fn fidelity(
             "reference masses must be finite and ≥ 0",
         ));
     }
-    let (ta, tb) = (a.total(), reference.total());
+    let sim_exit = sim.exitant();
+    let ta = sim_exit.total();
     if ta.is_nan() || ta <= 0.0 {
         return Err(FidelityError::Empty("simulated"));
     }
+    let view = reference_view(reference, light)?;
+    let tb = view.exit.total();
     if tb.is_nan() || tb <= 0.0 {
         return Err(FidelityError::Empty("reference"));
     }
-    let l1 = a
-        .mass
-        .iter()
-        .zip(&reference.mass)
-        .map(|(x, y)| (x / ta - y / tb).abs())
-        .sum();
+    let l1 = sim_exit.l1(&view.exit);
     let w1_deg = sliced_w1(
-        &angle_plane_points(a),
-        &angle_plane_points(reference),
+        &exitant_points(&sim_exit),
+        &exitant_points(&view.exit),
         W1_DIRECTIONS,
     );
-    let w1_coarse_exact_deg = exact_w1(
-        &coarse_points(a, COARSE_N),
-        &coarse_points(reference, COARSE_N),
-    );
-    let mask = support_mask(reference);
+    let w1_exact_deg = exact_w1_deg(&sim_exit, &view.exit);
+    let even = sim_exit.minus(&sim.odd);
+    let l1_noise_floor = (sim.odd.total() > 0.0 && even.total() > 0.0)
+        .then(|| even.l1(&sim.odd) / std::f64::consts::SQRT_2);
+    let mask = support_mask(&view.exit.grid);
     let inside: f64 = a
         .mass
         .iter()
@@ -321,227 +321,24 @@ pub fn fidelity(
         .filter(|(_, &k)| k)
         .map(|(m, _)| m)
         .sum();
-    let support_energy = if sim.reflected > 0.0 {
-        inside / sim.reflected
-    } else {
-        0.0
-    };
+    let frac = |x: f64| if ta > 0.0 { x / ta } else { 0.0 };
+    let central_energy = cone_fraction(&sim.specular_hist, central_cone_deg);
+    let reference_central_energy = cone_fraction(&view.specular_hist, central_cone_deg);
     Ok(Fidelity {
         w1_deg,
-        w1_coarse_exact_deg,
+        w1_exact_deg,
         l1,
-        support_energy,
-        central_energy: cone_fraction(&sim.specular_hist, central_cone_deg),
+        l1_noise_floor,
+        outside_fraction: frac(sim.rim.total()),
+        support_energy: frac(inside),
+        central_energy,
+        reference_central_energy,
+        central_excess: central_energy - reference_central_energy,
+        reference_dropped: view.dropped,
         multi_bounce_fraction: sim.multi_bounce_fraction,
     })
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn sim_with(exit: SlopeGrid, hist: Vec<f64>) -> SimResult {
-        let reflected = exit.total();
-        SimResult {
-            exit,
-            wall: vec![],
-            wall_pixels: 0,
-            reflected,
-            multi_bounce_fraction: 0.25,
-            absorbed: 0.0,
-            truncated: 0.0,
-            bounce_counts: vec![],
-            specular_hist: hist,
-            rays: 1,
-        }
-    }
-
-    #[test]
-    fn angle_plane_point_matches_mirror_reflection() {
-        for &(p, q) in &[(0.3, 0.0), (-0.2, 0.7), (1.5, -0.4), (0.0, -0.05)] {
-            let l = (1.0f64 + p * p + q * q).sqrt();
-            let n = [-p / l, -q / l, 1.0 / l];
-            // Reflect the incoming direction (0, 0, −1) about n.
-            let d = [0.0, 0.0, -1.0];
-            let k = 2.0 * (d[0] * n[0] + d[1] * n[1] + d[2] * n[2]);
-            let w = [d[0] - k * n[0], d[1] - k * n[1], d[2] - k * n[2]];
-            let th = w[2].acos().to_degrees();
-            let ph = w[1].atan2(w[0]);
-            let got = angle_plane_point(p, q);
-            assert!((got[0] - th * ph.cos()).abs() < 1e-9, "{p} {q} {got:?}");
-            assert!((got[1] - th * ph.sin()).abs() < 1e-9, "{p} {q} {got:?}");
-        }
-    }
-
-    #[test]
-    fn l1_and_w1_match_brute_force() {
-        let n = 8;
-        let mut a = SlopeGrid::zeros(n, 0.4);
-        let mut b = SlopeGrid::zeros(n, 0.4);
-        for k in 0..n * n {
-            a.mass[k] = ((k * 7919) % 13) as f64;
-            b.mass[k] = ((k * 104729) % 11) as f64 * 0.5;
-        }
-        let (ta, tb) = (a.total(), b.total());
-        let mut brute = 0.0;
-        for k in 0..n * n {
-            brute += (a.mass[k] / ta - b.mass[k] / tb).abs();
-        }
-        let f = fidelity(&sim_with(a.clone(), vec![1.0]), &b, 2.0).unwrap();
-        assert!((f.l1 - brute).abs() < 1e-12);
-        assert!(f.w1_deg > 0.0);
-        assert_eq!(f.multi_bounce_fraction, 0.25);
-        // Identical (up to scale) distributions are at distance 0.
-        let mut a2 = a.clone();
-        a2.mass.iter_mut().for_each(|m| *m *= 3.0);
-        let g = fidelity(&sim_with(a2, vec![1.0]), &a, 2.0).unwrap();
-        assert!(
-            g.l1 < 1e-12 && g.w1_deg < 1e-9 && g.w1_coarse_exact_deg < 1e-9,
-            "{g:?}"
-        );
-    }
-
-    #[test]
-    fn w1_of_two_point_masses_is_their_angle_distance() {
-        let n = 16;
-        let mut a = SlopeGrid::zeros(n, 0.8);
-        let mut b = SlopeGrid::zeros(n, 0.8);
-        a.mass[5 * n + 10] = 1.0;
-        b.mass[5 * n + 13] = 1.0;
-        let (pa, qa) = a.center(10, 5);
-        let (pb, qb) = b.center(13, 5);
-        let (x, y) = (angle_plane_point(pa, qa), angle_plane_point(pb, qb));
-        let d = (x[0] - y[0]).hypot(x[1] - y[1]);
-        let f = fidelity(&sim_with(a, vec![1.0]), &b, 2.0).unwrap();
-        // Sliced W1 of two point masses = |d| · mean |cos| = |d| · 2/π.
-        let want = d * 2.0 / std::f64::consts::PI;
-        assert!(
-            (f.w1_deg - want).abs() < 1e-3 * want,
-            "{} vs {want}",
-            f.w1_deg
-        );
-        assert!((f.l1 - 2.0).abs() < 1e-12);
-        assert_eq!(f.support_energy, 0.0);
-    }
-
-    #[test]
-    fn exact_w1_matches_brute_force_matching_and_the_1d_formula() {
-        // Equal-weight sets of equal size: W1 = the cheapest perfect matching / n.
-        let mut rng_state = 12345u64;
-        let mut rnd = || {
-            rng_state = rng_state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (rng_state >> 11) as f64 / (1u64 << 53) as f64 * 10.0
-        };
-        for _ in 0..5 {
-            let n = 5;
-            let a: Vec<Weighted> = (0..n).map(|_| ([rnd(), rnd()], 1.0)).collect();
-            let b: Vec<Weighted> = (0..n).map(|_| ([rnd(), rnd()], 2.0)).collect();
-            let mut perm: Vec<usize> = (0..n).collect();
-            let mut best = f64::INFINITY;
-            // Heap's algorithm over all permutations.
-            fn heap(k: usize, perm: &mut Vec<usize>, f: &mut dyn FnMut(&[usize])) {
-                if k == 1 {
-                    f(perm);
-                    return;
-                }
-                for i in 0..k {
-                    heap(k - 1, perm, f);
-                    if k.is_multiple_of(2) {
-                        perm.swap(i, k - 1);
-                    } else {
-                        perm.swap(0, k - 1);
-                    }
-                }
-            }
-            heap(n, &mut perm, &mut |p: &[usize]| {
-                let c: f64 = (0..n)
-                    .map(|i| (a[i].0[0] - b[p[i]].0[0]).hypot(a[i].0[1] - b[p[i]].0[1]))
-                    .sum();
-                best = best.min(c / n as f64);
-            });
-            let got = exact_w1(&a, &b);
-            assert!((got - best).abs() < 1e-9, "{got} vs {best}");
-            assert!(sliced_w1(&a, &b, W1_DIRECTIONS) <= got + 1e-9);
-        }
-        // Unequal weights on a line: the 1-D CDF formula is exact.
-        let a: Vec<Weighted> = vec![([0.0, 0.0], 0.2), ([1.0, 0.0], 0.5), ([4.0, 0.0], 0.3)];
-        let b: Vec<Weighted> = vec![([0.5, 0.0], 0.6), ([3.0, 0.0], 0.1), ([6.0, 0.0], 0.3)];
-        let mut a1: Vec<(f64, f64)> = a.iter().map(|x| (x.0[0], x.1)).collect();
-        let mut b1: Vec<(f64, f64)> = b.iter().map(|x| (x.0[0], x.1)).collect();
-        let want = crate::transport::w1_1d(&mut a1, &mut b1);
-        assert!((exact_w1(&a, &b) - want).abs() < 1e-9);
-    }
-
-    #[test]
-    fn support_is_thresholded_and_dilated() {
-        let n = 8;
-        let mut r = SlopeGrid::zeros(n, 1.0);
-        r.mass[3 * n + 3] = 1.0;
-        r.mass[7 * n + 7] = 0.5e-3; // below 1e-3·max: not support
-        let mask = support_mask(&r);
-        for j in 0..n {
-            for i in 0..n {
-                let want = (2..=4).contains(&i) && (2..=4).contains(&j);
-                assert_eq!(mask[j * n + i], want, "({i},{j})");
-            }
-        }
-        let mut s = SlopeGrid::zeros(n, 1.0);
-        s.mass[2 * n + 4] = 0.3; // inside (dilated)
-        s.mass[0] = 0.1; // outside
-        let mut sim = sim_with(s, vec![1.0]);
-        sim.reflected = 0.5; // 0.1 more went beyond the grid
-        let f = fidelity(&sim, &r, 2.0).unwrap();
-        assert!((f.support_energy - 0.3 / 0.5).abs() < 1e-12);
-    }
-
-    #[test]
-    fn cone_fraction_matches_brute_force() {
-        let hist: Vec<f64> = (0..1800).map(|k| ((k * 31) % 17) as f64).collect();
-        let total: f64 = hist.iter().sum();
-        for &cone in &[0.0f64, 0.1, 2.0, 2.05, 37.3, 500.0] {
-            let mut brute = 0.0;
-            for (k, h) in hist.iter().enumerate() {
-                let (lo, hi) = (
-                    k as f64 * SPECULAR_BIN_DEG,
-                    (k + 1) as f64 * SPECULAR_BIN_DEG,
-                );
-                let covered = ((cone.min(hi) - lo) / SPECULAR_BIN_DEG).clamp(0.0, 1.0);
-                brute += h * covered;
-            }
-            let got = cone_fraction(&hist, cone);
-            assert!(
-                (got - brute / total).abs() < 1e-12,
-                "{cone}: {got} vs {}",
-                brute / total
-            );
-        }
-    }
-
-    #[test]
-    fn bad_inputs_are_errors() {
-        let a = SlopeGrid::zeros(8, 1.0);
-        let mut b = SlopeGrid::zeros(8, 1.0);
-        b.mass[3] = 1.0;
-        assert!(matches!(
-            fidelity(&sim_with(a.clone(), vec![]), &b, 2.0),
-            Err(FidelityError::Empty(_))
-        ));
-        let mut a1 = a.clone();
-        a1.mass[1] = 1.0;
-        assert!(matches!(
-            fidelity(
-                &sim_with(a1.clone(), vec![]),
-                &SlopeGrid::zeros(4, 1.0),
-                2.0
-            ),
-            Err(FidelityError::BinningMismatch { .. })
-        ));
-        assert!(matches!(
-            fidelity(&sim_with(a1.clone(), vec![]), &a, 2.0),
-            Err(FidelityError::Empty(_))
-        ));
-        assert!(fidelity(&sim_with(a1, vec![]), &b, f64::NAN).is_err());
-    }
-}
+#[path = "fidelity_tests.rs"]
+mod tests;

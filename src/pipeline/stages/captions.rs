@@ -116,12 +116,17 @@ pub fn simulated(which: &str, r: &SimResult, f: &Fidelity) -> Caption {
         &format!("sim-{which}.png"),
         &format!("Simulated reflection, {which} surface"),
         format!(
-            "{} rays, up to {} bounces; W1 to target {:.3}°, L1 {:.3}, central highlight {:.4}.",
+            "{} rays, up to {} bounces; exact W1 to the reference {:.3}° (sliced {:.3}°), L1 {:.3} (noise floor {}), central highlight {:.4} ({:+.4} over the reference), {:.2} % left the grid.",
             r.rays,
             r.bounce_counts.len().saturating_sub(2),
+            f.w1_exact_deg,
             f.w1_deg,
             f.l1,
-            f.central_energy
+            f.l1_noise_floor
+                .map_or("n/a".to_string(), |x| format!("{x:.3}")),
+            f.central_energy,
+            f.central_excess,
+            100.0 * f.outside_fraction
         ),
     )
 }

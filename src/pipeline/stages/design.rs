@@ -56,7 +56,8 @@ impl FromTile for TargetParams {
 
 impl Stage for TargetStage {
     const NAME: &'static str = "target";
-    const VERSION: u32 = 1;
+    // 2: lit-sphere sign and radiometry, MERL specular part (issue 11).
+    const VERSION: u32 = 2;
     type Params = TargetParams;
     type Inputs<'a> = ();
     type Output = target::TargetGrid;

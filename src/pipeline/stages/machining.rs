@@ -334,7 +334,8 @@ inputs! {
 
 impl Stage for MilledStage {
     const NAME: &'static str = "milled";
-    const VERSION: u32 = 1;
+    // 2: one period, no repeated edge; periodic envelope at the edges (issue 11).
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = MilledParams;
     type Inputs<'a> = MilledIn<'a>;

@@ -112,7 +112,8 @@ impl Files {
 
 impl Stage for ImagesStage {
     const NAME: &'static str = "images";
-    const VERSION: u32 = 2;
+    // 3: the simulation captions quote exact W1, noise floor, excess, outside (issue 11).
+    const VERSION: u32 = 3;
     type Params = ();
     type Inputs<'a> = ImagesIn<'a>;
     type Output = Files;

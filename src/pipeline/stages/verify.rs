@@ -107,7 +107,14 @@ fn simulate(
             raytrace::SimError::Cancelled => StageError::Cancelled,
             e => failed(e),
         })?;
-    let fidelity = fidelity::fidelity(&result, reference, *p.central_cone_deg).map_err(failed)?;
+    // A tilted light is compared with the reference as that light shows it.
+    let fidelity = fidelity::fidelity(
+        &result,
+        reference,
+        params.light.direction,
+        *p.central_cone_deg,
+    )
+    .map_err(failed)?;
     Ok(SimOut {
         result: Some(result),
         fidelity: Some(fidelity),
@@ -123,7 +130,8 @@ inputs! {
 
 impl Stage for SimulateStage {
     const NAME: &'static str = "simulate";
-    const VERSION: u32 = 1;
+    // 2: weighted lobe, rim bins, noise floor, tilted-light reference (issue 11).
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateIn<'a>;
@@ -147,7 +155,8 @@ inputs! {
 
 impl Stage for SimulateMilledStage {
     const NAME: &'static str = "simulate-milled";
-    const VERSION: u32 = 1;
+    // 2: as `simulate` (issue 11).
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateMilledIn<'a>;

@@ -1,0 +1,278 @@
+//! What happens at one bounce: the conductor's Fresnel term and the base BRDF's lobe
+//! (paper §3.1), sampled so that the estimator stays unbiased at grazing angles.
+//!
+//! **The lobe.** `Lobe::width_deg` = σ is the per-axis standard deviation of the half
+//! vector's tilt away from the surface normal (see `types::Lobe`). glint models it as a
+//! Beckmann microfacet distribution whose micro-slopes are N(0, σ²) per axis, i.e.
+//! Beckmann α = √2·σ (σ in radians). For the narrow lobes of milled metal (σ ≲ 1°) slope and
+//! angle agree to O(σ³), so this is also the angle Gaussian the deconvolution kernel uses.
+//!
+//! **Sampling by weight.** A micro-normal m is drawn from D(m)·(m·n) (its slopes from the
+//! Gaussian, once); the ray carries on in the mirror direction ω_o of ω_i about m with the
+//! weight
+//!
+//! ```text
+//!   w = G₁(ω_i)·G₁(ω_o)·(ω_i·m)⁺ / ((ω_i·n)·(m·n))
+//! ```
+//!
+//! (Walter et al. 2007, eq. 38–41, with the separable Smith G of Beckmann). Near grazing
+//! incidence or exit `w` falls below 1: that energy is shadowed or masked by the
+//! micro-geometry, and the simulator books it as `masked`. The old scheme redrew m until the
+//! reflection was valid, which renormalised the lobe to the valid part and pushed grazing
+//! energy into the wrong directions. At normal incidence on a flat facet w = G₁(ω_o) ≈ 1.
+
+use glam::DVec3;
+use num_complex::Complex64;
+use rand::Rng;
+use rand_pcg::Pcg64;
+
+/// Unpolarised Fresnel reflectance of a conductor with complex IOR η = n + ik, from air,
+/// at incidence cosine `cos_i` (exact: r_s = (c − t)/(c + t), r_p = (η²c − t)/(η²c + t),
+/// t = √(η² − sin²θ), F = (|r_s|² + |r_p|²)/2). Aluminium ≈ (1.2, 7.0) in the visible.
+pub fn conductor_fresnel(cos_i: f64, ior: [f64; 2]) -> f64 {
+    let c = cos_i.clamp(0.0, 1.0);
+    let eta2 = Complex64::new(ior[0], ior[1]).powi(2);
+    let t = (eta2 - (1.0 - c * c)).sqrt();
+    let rs = ((c - t) / (c + t)).norm_sqr();
+    let e2c = eta2 * c;
+    let rp = ((e2c - t) / (e2c + t)).norm_sqr();
+    if !(rs.is_finite() && rp.is_finite()) {
+        return 1.0; // grazing incidence on a perfect conductor
+    }
+    0.5 * (rs + rp)
+}
+
+/// Orthonormal tangent frame of a unit vector (Duff et al. 2017, branchless ONB).
+pub(crate) fn frame(n: DVec3) -> (DVec3, DVec3) {
+    let s = 1f64.copysign(n.z);
+    let a = -1.0 / (s + n.z);
+    let b = n.x * n.y * a;
+    (
+        DVec3::new(1.0 + s * n.x * n.x * a, s * b, -s * n.x),
+        DVec3::new(b, s + n.y * n.y * a, -n.y),
+    )
+}
+
+/// Smith shadowing-masking G₁ of a Beckmann distribution of roughness α for direction ω
+/// seen from a surface of normal n through micro-normal m: 0 when ω is behind n or m,
+/// else the rational fit of Walter et al. 2007 (eq. 27; the one Mitsuba 3 uses),
+/// a = 1/(α·tan θ), G₁ = (3.535a + 2.181a²)/(1 + 2.276a + 2.577a²) for a < 1.6, else 1.
+pub(crate) fn smith_g1(alpha: f64, w: DVec3, n: DVec3, m: DVec3) -> f64 {
+    let c = w.dot(n);
+    if c <= 0.0 || w.dot(m) <= 0.0 {
+        return 0.0;
+    }
+    let s = (1.0 - c * c).max(0.0).sqrt();
+    if s == 0.0 || alpha == 0.0 {
+        return 1.0;
+    }
+    let a = c / (alpha * s);
+    if a >= 1.6 {
+        1.0
+    } else {
+        (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+    }
+}
+
+/// One sampled reflection off the base lobe.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Scatter {
+    /// The micro-normal the ray reflected about (for the Fresnel term).
+    pub m: DVec3,
+    /// Outgoing direction (unit).
+    pub wo: DVec3,
+    /// Shadowing-masking weight (without Fresnel); 0 ends the ray.
+    pub weight: f64,
+}
+
+fn gauss2(rng: &mut Pcg64) -> (f64, f64) {
+    let u1: f64 = rng.gen();
+    let u2: f64 = rng.gen();
+    let r = (-2.0 * (1.0 - u1).ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    (r * c, r * s)
+}
+
+/// Sample the base lobe (slope σ per axis, radians) around the geometric normal `n` for
+/// light arriving from `wi` (unit, pointing away from the surface). One draw, no redraws.
+pub(crate) fn sample_lobe(n: DVec3, wi: DVec3, sigma: f64, rng: &mut Pcg64) -> Scatter {
+    let reflect = |m: DVec3| (2.0 * wi.dot(m) * m - wi).normalize();
+    if sigma <= 0.0 {
+        return Scatter {
+            m: n,
+            wo: reflect(n),
+            weight: 1.0,
+        };
+    }
+    let (t1, t2) = frame(n);
+    let (a, b) = gauss2(rng);
+    // Micro-slopes (a, b)·σ: the micro-normal is (−a, −b, 1)/‖·‖ in the frame (t1, t2, n).
+    let m = (n - sigma * (a * t1 + b * t2)).normalize();
+    let cm = wi.dot(m);
+    let cn = wi.dot(n);
+    if cm <= 0.0 || cn <= 0.0 {
+        return Scatter {
+            m,
+            wo: reflect(n),
+            weight: 0.0,
+        };
+    }
+    let wo = reflect(m);
+    let alpha = std::f64::consts::SQRT_2 * sigma;
+    let g = smith_g1(alpha, wi, n, m) * smith_g1(alpha, wo, n, m);
+    Scatter {
+        m,
+        wo,
+        weight: g * cm / (cn * m.dot(n)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Reference conductor Fresnel in real arithmetic (the a², b² form used by PBRT).
+    fn fresnel_real(c: f64, n: f64, k: f64) -> f64 {
+        let (c2, s2) = (c * c, 1.0 - c * c);
+        let t0 = n * n - k * k - s2;
+        let a2b2 = (t0 * t0 + 4.0 * n * n * k * k).sqrt();
+        let t1 = a2b2 + c2;
+        let a = (0.5 * (a2b2 + t0)).sqrt();
+        let t2 = 2.0 * c * a;
+        let rs = (t1 - t2) / (t1 + t2);
+        let t3 = c2 * a2b2 + s2 * s2;
+        let t4 = t2 * s2;
+        let rp = rs * (t3 - t4) / (t3 + t4);
+        0.5 * (rs + rp)
+    }
+
+    #[test]
+    fn fresnel_matches_independent_formulas() {
+        for &(n, k) in &[(1.2, 7.0), (0.2, 3.0), (2.5, 0.5), (1.5, 0.0)] {
+            for i in 1..=20 {
+                let c = i as f64 / 20.0;
+                let (a, b) = (conductor_fresnel(c, [n, k]), fresnel_real(c, n, k));
+                assert!((a - b).abs() < 1e-12, "({n},{k}) cos {c}: {a} vs {b}");
+            }
+            let f0 = ((n - 1.0) * (n - 1.0) + k * k) / ((n + 1.0) * (n + 1.0) + k * k);
+            assert!((conductor_fresnel(1.0, [n, k]) - f0).abs() < 1e-12);
+            assert!((conductor_fresnel(0.0, [n, k]) - 1.0).abs() < 1e-9);
+        }
+        // Dielectric (k = 0): Snell's law textbook form.
+        let (n, c) = (1.5f64, 0.6f64);
+        let ct = (1.0 - (1.0 - c * c) / (n * n)).sqrt();
+        let rs = ((c - n * ct) / (c + n * ct)).powi(2);
+        let rp = ((n * c - ct) / (n * c + ct)).powi(2);
+        assert!((conductor_fresnel(c, [n, 0.0]) - 0.5 * (rs + rp)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn frame_is_orthonormal() {
+        for n in [
+            DVec3::Z,
+            -DVec3::Z,
+            DVec3::new(0.3, -0.8, 0.1).normalize(),
+            DVec3::X,
+        ] {
+            let (a, b) = frame(n);
+            for (x, y, want) in [
+                (a, a, 1.0),
+                (b, b, 1.0),
+                (a, b, 0.0),
+                (a, n, 0.0),
+                (b, n, 0.0),
+            ] {
+                assert!((x.dot(y) - want).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// Numerical Smith G₁ of the Beckmann slope Gaussian: Λ(ω) = ∫∫ max(0, s·t − cot θ)·P(s)
+    /// ds / cot θ over slopes s along ω's azimuth (the other axis integrates out), G₁ = 1/(1+Λ).
+    fn brute_g1(alpha: f64, theta: f64) -> f64 {
+        let sigma = alpha / std::f64::consts::SQRT_2;
+        let cot = 1.0 / theta.tan();
+        let (steps, span) = (200_000, 12.0 * sigma);
+        let h = span / steps as f64;
+        let mut lambda = 0.0;
+        for k in 0..steps {
+            let s = (k as f64 + 0.5) * h;
+            if s > cot {
+                let pdf = (-(s * s) / (2.0 * sigma * sigma)).exp()
+                    / (sigma * (std::f64::consts::TAU).sqrt());
+                lambda += (s - cot) * pdf * h;
+            }
+        }
+        1.0 / (1.0 + lambda / cot)
+    }
+
+    #[test]
+    fn smith_g1_matches_numerical_integration() {
+        for &alpha in &[0.05, 0.3] {
+            for &deg in &[10.0f64, 60.0, 80.0, 87.0, 89.5] {
+                let th = deg.to_radians();
+                let w = DVec3::new(th.sin(), 0.0, th.cos());
+                let got = smith_g1(alpha, w, DVec3::Z, DVec3::Z);
+                let want = brute_g1(alpha, th);
+                // The rational fit is good to ~0.2 % (Walter et al. 2007).
+                assert!(
+                    (got - want).abs() < 4e-3,
+                    "α {alpha} θ {deg}: {got} vs {want}"
+                );
+            }
+        }
+        let below = DVec3::new(0.0, 0.6, -0.8);
+        assert_eq!(smith_g1(0.1, below, DVec3::Z, DVec3::Z), 0.0);
+    }
+
+    #[test]
+    fn lobe_slopes_are_gaussian_with_sigma_per_axis_at_normal_incidence() {
+        // Under vertical light on a flat facet, the exit direction's parabolic coordinates
+        // are (−a, −b)·σ exactly when the micro-slopes are (a, b)·σ (DESIGN.md §1), and the
+        // weight is G₁(ω_o) ≈ 1.
+        let sigma = 2f64.to_radians();
+        let mut rng = Pcg64::seed_from_u64(3);
+        let (mut s2, mut w_min, n) = (0.0, f64::INFINITY, 100_000);
+        for _ in 0..n {
+            let sc = sample_lobe(DVec3::Z, DVec3::Z, sigma, &mut rng);
+            let par = -sc.wo.x / (1.0 + sc.wo.z);
+            s2 += par * par;
+            w_min = w_min.min(sc.weight);
+        }
+        let got = (s2 / n as f64).sqrt();
+        assert!((got - sigma).abs() < 0.01 * sigma, "{got} vs {sigma}");
+        assert!(w_min > 0.999, "{w_min}");
+    }
+
+    #[test]
+    fn grazing_light_is_weighted_not_redrawn() {
+        // Smith's normalisation ∫ D(m)(ω_i·m)⁺ dm = (ω_i·n)/G₁(ω_i) ties the sampled
+        // distribution to G₁: the projected-area factor averages to 1/G₁(ω_i). The full
+        // weight then averages to the unshadowed, unmasked fraction, ≤ 1 and falling at
+        // grazing; a redraw scheme would return every ray (mean 1).
+        let sigma = 5f64.to_radians();
+        let alpha = std::f64::consts::SQRT_2 * sigma;
+        let mut rng = Pcg64::seed_from_u64(9);
+        for &deg in &[30.0f64, 85.0, 88.0] {
+            let th = deg.to_radians();
+            let wi = DVec3::new(th.sin(), 0.0, th.cos());
+            let n = 400_000;
+            let (mut full, mut proj) = (0.0, 0.0);
+            for _ in 0..n {
+                let sc = sample_lobe(DVec3::Z, wi, sigma, &mut rng);
+                full += sc.weight;
+                proj += wi.dot(sc.m).max(0.0) / (wi.z * sc.m.z);
+            }
+            let (full, proj) = (full / n as f64, proj / n as f64);
+            let g1 = smith_g1(alpha, wi, DVec3::Z, DVec3::Z);
+            assert!((proj * g1 - 1.0).abs() < 0.01, "{deg}°: {proj} · {g1}");
+            assert!(full <= 1.0 + 2e-3, "{deg}°: {full}");
+            if deg > 80.0 {
+                assert!(full < 0.95, "{deg}°: {full}");
+            } else {
+                assert!(full > 0.998, "{deg}°: {full}");
+            }
+        }
+    }
+}

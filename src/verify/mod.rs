@@ -5,7 +5,7 @@
 //! shadowing, masking and interreflection coming out of the geometry, and the base BRDF
 //! sampled at every bounce by [`optics`]. [`detector`] bins the exiting light (the fidelity
 //! grid and a rim beyond it, the wall, angle histograms). [`fidelity`] compares it with a
-//! reference grid. [`bench`] has
+//! reference grid; [`sphere`] pictures a material in the target mappings (the lit sphere by simulation). [`bench`] has
 //! stand-in surfaces. Pure: data in, data out.
 
 pub mod bench;
@@ -14,6 +14,7 @@ pub mod exact_w1;
 pub mod fidelity;
 pub mod optics;
 pub mod raytrace;
+pub mod sphere;
 pub mod surfaces;
 
 pub use bench::{bench_random_tile, bench_throughput, rasterize_facets, BenchFigures};

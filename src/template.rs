@@ -13,7 +13,7 @@ name = "{name}"
 units = "mm"
 
 [materials.aluminium]
-lobe_width_deg = 1.0       # spread of the polished, milled metal (paper §4: ~1°)
+lobe_width_deg = 0.24      # σ of the half vector (paper §4: 0.02 rad FWHM of the reflected spot)
 
 [targets.ring]
 kind = "ring"              # also: image, gaussian, star, spiral, measured

@@ -76,8 +76,12 @@ pub struct ProjectSection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MaterialDef {
-    /// Standard deviation of the half-angle lobe in degrees (0 = perfect mirror). The
-    /// paper's milled, polished aluminium: about 1°.
+    /// Width σ of the base BRDF's half-angle lobe, degrees: the standard deviation, per
+    /// axis, of the half vector's tilt from the facet normal (a Beckmann distribution of
+    /// micro-slopes with α = √2·σ). The reflected direction spreads by 2σ per axis, so a
+    /// reflected spot's full width at half maximum is 2·2.355·σ. The paper's milled
+    /// aluminium (§4): a laser spot 2 in wide at half maximum at 96 in, 0.02 rad of
+    /// reflected direction, is σ ≈ 0.24° (the default). 0 = perfect mirror.
     #[serde(default = "d_lobe")]
     #[schemars(range(min = 0.0, max = 30.0))]
     pub lobe_width_deg: f64,
@@ -94,7 +98,7 @@ pub struct MaterialDef {
 }
 
 fn d_lobe() -> f64 {
-    1.0
+    0.24
 }
 fn d_ior() -> [f64; 2] {
     [1.2, 7.0]

@@ -103,8 +103,6 @@ fn material() -> Material {
     Material {
         lobe: Lobe { width_deg: 0.24 },
         ior: [1.2, 7.0],
-        base_color: [0.9; 3],
-        roughness: 0.1,
     }
 }
 

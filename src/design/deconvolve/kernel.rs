@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use crate::types::{Lobe, SlopeGrid};
 
-/// Lobes are truncated at this many standard deviations (in angle).
+/// Lobes are truncated at γ = this many σ from the normal (and at 90°).
 pub(super) const LOBE_SIGMAS: f64 = 4.0;
 /// Fixed number of scatter chunks, so sums do not depend on the thread count.
 const CHUNKS: usize = 16;
@@ -59,16 +59,29 @@ pub(super) struct Kernel {
     u_scale: f64,
 }
 
+/// The base lobe's density per solid angle at angle γ from the facet normal (unnormalised):
+/// the simulator's lobe (`verify::optics`), micro-slopes N(0, σ²) per axis — a Beckmann
+/// distribution, α = √2σ — so exp(−tan²γ/2σ²) per unit slope area, ÷ cos³γ per steradian.
+/// For narrow lobes this is the angle Gaussian exp(−γ²/2σ²); for wide ones the two differ,
+/// and the deconvolution must undo the lobe the surface will actually have.
+pub(crate) fn lobe_density(gamma: f64, sigma: f64) -> f64 {
+    if gamma >= std::f64::consts::FRAC_PI_2 {
+        return 0.0;
+    }
+    let c = gamma.cos();
+    (-(gamma.tan().powi(2)) / (2.0 * sigma * sigma)).exp() / (c * c * c)
+}
+
 impl Kernel {
     pub(super) fn new(sigma: f64, cell: f64) -> Kernel {
-        let gamma_max = (LOBE_SIGMAS * sigma).min(std::f64::consts::PI);
-        // Z = 2π ∫₀^γmax exp(−γ²/2σ²) sin γ dγ (midpoint rule, smooth integrand).
+        let gamma_max = (LOBE_SIGMAS * sigma).min(std::f64::consts::FRAC_PI_2);
+        // Z = 2π ∫₀^γmax L(γ) sin γ dγ (midpoint rule, smooth integrand).
         let steps = 4000;
         let h = gamma_max / steps as f64;
         let z: f64 = (0..steps)
             .map(|k| {
                 let g = (k as f64 + 0.5) * h;
-                (-g * g / (2.0 * sigma * sigma)).exp() * g.sin()
+                lobe_density(g, sigma) * g.sin()
             })
             .sum::<f64>()
             * h
@@ -85,7 +98,7 @@ impl Kernel {
                 .map(|k| {
                     let u = k as f64 / (TABLE - 1) as f64 * (1.0 - gamma_max.cos());
                     let g = (1.0 - u).clamp(-1.0, 1.0).acos();
-                    (-g * g / (2.0 * sigma * sigma)).exp()
+                    lobe_density(g, sigma)
                 })
                 .collect(),
             u_scale: (TABLE - 1) as f64 / (1.0 - gamma_max.cos()).max(1e-300),

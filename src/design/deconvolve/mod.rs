@@ -287,7 +287,8 @@ mod tests {
         let z: f64 = (0..steps)
             .map(|k| {
                 let g = (k as f64 + 0.5) * gmax / steps as f64;
-                (-g * g / (2.0 * s * s)).exp() * g.sin()
+                // The lobe written out: Gaussian micro-slopes tan γ, per steradian.
+                (-(g.tan().powi(2)) / (2.0 * s * s)).exp() / g.cos().powi(3) * g.sin()
             })
             .sum::<f64>()
             * gmax
@@ -320,7 +321,9 @@ mod tests {
                                 let g = sn.atan2(cs);
                                 if g <= gmax {
                                     let domega = (1.0 + p * p + q * q).powf(-1.5);
-                                    acc += (-g * g / (2.0 * s * s)).exp() * domega;
+                                    acc += (-(g.tan().powi(2)) / (2.0 * s * s)).exp()
+                                        / g.cos().powi(3)
+                                        * domega;
                                 }
                             }
                         }

@@ -107,7 +107,8 @@ inputs! {
 
 impl Stage for DeconvolveStage {
     const NAME: &'static str = "deconvolve";
-    const VERSION: u32 = 1;
+    // 2: the kernel is the simulator's Beckmann lobe (issue 11).
+    const VERSION: u32 = 2;
     type Params = DeconvolveParams;
     type Inputs<'a> = DeconvolveIn<'a>;
     type Output = deconvolve::Deconvolved;

@@ -100,6 +100,22 @@ enum Command {
         #[arg(long, default_value = ".")]
         dir: PathBuf,
     },
+    /// Write what an outside renderer needs to cross-check the simulations: per tile the
+    /// designed facets, the as-milled raster and glint's exit distributions (builds what
+    /// the cache lacks). Used by CI's Mitsuba 3 check.
+    ExportSim {
+        project: PathBuf,
+        /// Folder to write `<tile>/{designed.json, milled.json, milled.f32, glint.json}` in.
+        #[arg(long)]
+        out: PathBuf,
+        /// Cache folder (default: cache/ at the repository root).
+        #[arg(long)]
+        cache: Option<PathBuf>,
+        /// Trace this many rays instead of `[design.simulation] rays` (a sharper check;
+        /// the simulate stages rerun with it, the project's own results stay cached).
+        #[arg(long)]
+        rays: Option<u64>,
+    },
     /// Measure glint's speed: cold/warm builds, annealing, drop-cutter, ray tracing.
     Bench {
         /// Fewer repetitions (for CI).
@@ -168,6 +184,37 @@ fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
             };
             let cache = cache.unwrap_or_else(|| build::default_dirs(&p).1);
             print!("{}", glint::pipeline::graph_dot(&p, &cache)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::ExportSim {
+            project,
+            out,
+            cache,
+            rays,
+        } => {
+            let mut p = match project::load(&project) {
+                Ok(p) => p,
+                Err(e) => {
+                    eprint!("{e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            if let Some(n) = rays {
+                p.file.design.simulation.rays = n;
+            }
+            let cache = cache.unwrap_or_else(|| build::default_dirs(&p).1);
+            for (tile, files) in glint::pipeline::export_sim(&p, &cache)? {
+                let dir = out.join(&tile);
+                std::fs::create_dir_all(&dir)?;
+                for (name, bytes) in files {
+                    // Temp file + rename: a reader never sees half a file.
+                    let mut tmp = tempfile::NamedTempFile::new_in(&dir)?;
+                    tmp.write_all(&bytes)?;
+                    tmp.as_file().sync_all()?;
+                    tmp.persist(dir.join(&name))?;
+                }
+                println!("{tile}: {}", dir.display());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Schema { of } => {

@@ -531,3 +531,70 @@ fn roughing_passes_come_before_the_finish_and_stay_above_it() {
         .iter()
         .any(|l| l.starts_with("machine.roughing")));
 }
+
+/// `glint export-sim` writes the surfaces exactly as the tracer saw them and what it
+/// measured (the Mitsuba cross-check in CI reads these), consistent with report.json.
+#[test]
+fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
+    let ws = Workspace::new();
+    let p = ws.write("projects/small.toml", &small_project("small"));
+    assert_eq!(build_json(&p, &[], &[]).code, 0);
+    let out = ws.path().join("xchk");
+    let r = glint()
+        .args(["export-sim"])
+        .arg(&p)
+        .arg("--out")
+        .arg(&out)
+        .args(["--rays", "5000"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let dir = out.join("spiral");
+    let read = |f: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.join(f)).unwrap()).unwrap()
+    };
+    let (designed, head, g) = (
+        read("designed.json"),
+        read("milled.json"),
+        read("glint.json"),
+    );
+    let (w, h) = (
+        designed["w"].as_u64().unwrap(),
+        designed["h"].as_u64().unwrap(),
+    );
+    assert_eq!((w, h), (12, 12));
+    assert_eq!(designed["p"].as_array().unwrap().len() as u64, w * h);
+    // The as-milled raster is one period of the tile: nx·dx is the tile's width.
+    let (nx, ny) = (head["nx"].as_u64().unwrap(), head["ny"].as_u64().unwrap());
+    let size = w as f64 * designed["facet_size_mm"].as_f64().unwrap();
+    assert!((nx as f64 * head["dx_mm"].as_f64().unwrap() - size).abs() < 1e-9);
+    let z = std::fs::read(dir.join("milled.f32")).unwrap();
+    assert_eq!(z.len() as u64, 4 * nx * ny);
+    // Every reflected ray is somewhere: on the grid or on the rim.
+    let n = g["grid"]["n"].as_u64().unwrap();
+    for which in ["designed", "milled"] {
+        let s = &g[which];
+        assert_eq!(s["rays"], 5000);
+        let sum = |k: &str| -> f64 {
+            s[k].as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .sum()
+        };
+        assert_eq!(s["grid_mass"].as_array().unwrap().len() as u64, n * n);
+        let total = sum("grid_mass") + sum("rim_mass");
+        let refl = s["reflected"].as_f64().unwrap();
+        assert!((total - refl).abs() < 1e-9, "{which}: {total} vs {refl}");
+        let out_frac = s["fidelity"]["outside_fraction"].as_f64().unwrap();
+        assert!((out_frac - sum("rim_mass") / refl).abs() < 1e-12);
+    }
+    let alpha = g["material"]["beckmann_alpha"].as_f64().unwrap();
+    let sigma = g["material"]["sigma_deg"].as_f64().unwrap();
+    assert!((alpha - 2f64.sqrt() * sigma.to_radians()).abs() < 1e-15);
+    // The project's own results were not touched: its report still has its own ray count.
+    let rep: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ws.out("small").join("spiral/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(rep["fidelity"]["designed"]["rays"], 20000);
+}

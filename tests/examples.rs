@@ -176,15 +176,27 @@ fn every_example_reflects_its_target_within_two_degrees() {
     for (name, dir) in tiles() {
         let r = report(&dir);
         let d = &r["fidelity"]["designed"];
-        let w1 = d["w1_deg"].as_f64().unwrap_or(f64::NAN);
+        let f = |k: &str| d[k].as_f64().unwrap_or(f64::NAN);
+        let w1 = f("w1_exact_deg");
         eprintln!(
-            "{name}: designed W1 {w1:.3}°, L1 {:.3}; milled W1 {:.3}°",
-            d["l1"].as_f64().unwrap_or(f64::NAN),
-            r["fidelity"]["milled"]["w1_deg"]
+            "{name}: designed exact W1 {w1:.3}° (sliced {:.3}°), L1 {:.3} (floor {:.3}), outside {:.4}, central excess {:+.5}; milled exact W1 {:.3}°",
+            f("w1_deg"),
+            f("l1"),
+            f("l1_noise_floor"),
+            f("outside_fraction"),
+            f("central_excess"),
+            r["fidelity"]["milled"]["w1_exact_deg"]
                 .as_f64()
                 .unwrap_or(f64::NAN)
         );
-        assert!(w1 <= 2.0, "{name}: W1 {w1}° > 2°");
+        assert!(w1 <= 2.0, "{name}: exact W1 {w1}° > 2°");
+        // The sliced W1 is a lower bound of the exact one.
+        assert!(f("w1_deg") <= w1 + 1e-9, "{name}");
+        for which in ["designed", "milled"] {
+            let o = r["fidelity"][which]["outside_fraction"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&o), "{name} {which}: outside {o}");
+            assert!(r["fidelity"][which]["l1_noise_floor"].as_f64().unwrap() > 0.0);
+        }
     }
 }
 
@@ -217,14 +229,14 @@ fn every_example_is_recentred_exactly_and_reflects_its_moved_target() {
 
 #[test]
 fn the_as_milled_spiral_has_a_stronger_central_highlight() {
+    // Measured as the excess over what the reference itself puts in the cone; with the
+    // seam gone (issue 11) what remains is the cone's tip flats in the valleys (paper §5).
     let r = report(&built().out("spiral").join("spiral"));
-    let designed = r["fidelity"]["designed"]["central_energy"]
-        .as_f64()
-        .unwrap();
-    let milled = r["fidelity"]["milled"]["central_energy"].as_f64().unwrap();
-    eprintln!("central energy: designed {designed:.5}, milled {milled:.5}");
+    let excess = |w: &str| r["fidelity"][w]["central_excess"].as_f64().unwrap();
+    let (designed, milled) = (excess("designed"), excess("milled"));
+    eprintln!("central excess: designed {designed:+.5}, milled {milled:+.5}");
     assert!(
-        milled > designed * 1.5 && milled - designed > 1e-3,
+        designed.abs() < 5e-4 && milled - designed > 1e-3,
         "milled {milled} vs designed {designed}"
     );
     let html = std::fs::read_to_string(built().out("spiral").join("spiral/report.html")).unwrap();

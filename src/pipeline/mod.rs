@@ -12,6 +12,7 @@
 
 pub mod artifacts;
 pub mod context;
+pub mod crosscheck;
 pub mod stages;
 
 use std::collections::BTreeMap;
@@ -23,6 +24,7 @@ use crate::engine::{Artifact, Engine, Event, Node, Sink, Stage, Status, Store, T
 use crate::project::{Project, Tile};
 
 pub use context::{FromTile, TileContext};
+pub use crosscheck::export_sim;
 pub use stages::*;
 
 /// A built tile: the files of its output folder, figures for status lines and warnings

@@ -107,7 +107,6 @@ pub struct Target {
     pub max_slope_deg: f64,
     /// For a measured (MERL) target: the diffuse floor and tail left out of its specular
     /// part (`null` for other targets).
-    #[schemars(required)]
     pub measured: Option<crate::design::target::MeasuredSplit>,
 }
 
@@ -269,7 +268,6 @@ pub struct Fidelity {
     pub l1: f64,
     /// The L1 two runs of the same surface with different seeds show (odd vs even ray
     /// blocks, scaled to the full ray count); `null` with fewer than two ray blocks.
-    #[schemars(required)]
     pub l1_noise_floor: Option<f64>,
     /// Fraction of the reflected energy that left beyond the fidelity grid.
     pub outside_fraction: f64,

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use serde_json::Value;
 
 const EXAMPLES: &[&str] = &[
-    "spiral", "star", "bat", "teapot", "letter", "brushed", "panel",
+    "spiral", "star", "bat", "teapot", "letter", "brushed", "panel", "merl",
 ];
 
 /// Build every example once per test binary; returns the workspace holding `out/`.
@@ -225,6 +225,27 @@ fn every_example_is_recentred_exactly_and_reflects_its_moved_target() {
     // The off-centre example really is off-centre: its highlight moves by over 10°.
     let r = report(&built().out("letter").join("letter"));
     assert!(r["recenter"]["highlight_shift_deg"].as_f64().unwrap() > 10.0);
+}
+
+#[test]
+fn the_measured_example_keeps_the_specular_part_and_says_what_it_dropped() {
+    // projects/targets/synthetic.binary: a Beckmann lobe (α = 0.1) on a floor k_d/π whose
+    // share of the slice's facet mass is k_d/(k_d + k_s/2) = 9.1 % (merl.rs tests).
+    let r = report(&built().out("merl").join("lobe"));
+    let m = &r["target"]["measured"];
+    let dropped = m["dropped_fraction"].as_f64().unwrap();
+    assert!((dropped - 0.0909).abs() < 0.01, "{m}");
+    // No facet is steeper than where the lobe ended: the floor is not facet mass.
+    let cut = m["cutoff_deg"].as_f64().unwrap();
+    assert!(
+        r["target"]["max_slope_deg"].as_f64().unwrap() <= cut + 0.5,
+        "{m}"
+    );
+    assert!(r["target"]["measured"]["diffuse_floor"].as_f64().unwrap() > 0.0);
+    for k in ["spiral/spiral", "star/star"] {
+        let (p, t) = k.split_once('/').unwrap();
+        assert!(report(&built().out(p).join(t))["target"]["measured"].is_null());
+    }
 }
 
 #[test]

@@ -32,7 +32,8 @@ const FEED: &str = "feed = 228.6                  # 9 in/min";
 const FACET_SIZE: &str = "facet_size = 1.016";
 const FACETS: &str = "facets = [30, 30]";
 const SEED: &str = "seed = 2009";
-const LOBE: &str = "lobe_width_deg = 1.0          # milled + polished aluminium: ~1° (paper §4)";
+const LOBE: &str =
+    "lobe_width_deg = 0.24         # σ of the half vector; the paper measured 0.02 rad FWHM of reflection (§4)";
 const RADIUS: &str = "radius_deg = 36.0             # outer end, degrees of reflection angle";
 const TARGET_SPIRAL: &str =
     "[targets.spiral]\nkind = \"spiral\"\nturns = 1.5\nradius_deg = 36.0             # outer end, degrees of reflection angle\ninner_radius_deg = 8.0\nwidth_deg = 2.0";

@@ -293,7 +293,7 @@ pub fn heightmap_png16(raster: &HeightRaster) -> Result<Vec<u8>, MachiningError>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::machining::dropcutter::tests::random_field;
+    use crate::machining::testutil::random_field;
     use rand::SeedableRng;
     use rand_pcg::Pcg64;
     use std::collections::HashMap;

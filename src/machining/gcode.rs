@@ -16,7 +16,8 @@
 //! "-0"); comments use parentheses (all three dialects accept them) and stay within GRBL's
 //! 80-character line limit on every dialect.
 
-use super::dropcutter::{Cutter, Dropper, Prof};
+use super::cutter::{Cutter, Prof};
+use super::dropcutter::Dropper;
 use super::{
     check_safety, Axis, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError, PassKind,
     Toolpath,
@@ -522,7 +523,7 @@ mod tests {
     use crate::machining::bench::{
         bench_field, paper_gcode_params, paper_machine, paper_path_params, paper_tool,
     };
-    use crate::machining::dropcutter::tests::random_field;
+    use crate::machining::testutil::random_field;
     use crate::machining::{drop_cutter, Direction, Header, PathParams};
     use crate::types::no_progress;
     use rand::SeedableRng;

@@ -8,7 +8,7 @@
 //! directly with [`super::surface_raster`]. Uncut stock stays at the stock top (the design's
 //! top, G-code Z = 0).
 
-use super::dropcutter::Cutter;
+use super::cutter::Cutter;
 use super::{grid_spacing, invalid, Axis, MachiningError, Pass, Toolpath};
 use crate::types::{HeightRaster, Tool};
 use rayon::prelude::*;
@@ -270,7 +270,7 @@ pub fn milled_surface(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::machining::dropcutter::tests::{random_field, random_tool};
+    use crate::machining::testutil::{random_field, random_tool};
     use crate::machining::{drop_cutter, reduce_toolpath, PassSet, PathParams};
     use crate::types::{no_progress, FacetField, ToolShape};
     use rand::SeedableRng;

@@ -2,7 +2,9 @@
 //! "surface, toolpath" and §4 "G-code frame").
 //!
 //! - [`surface`]: the designed surface as a height raster at the machine step;
+//! - [`cutter`]: the tool's radial profile and the closed forms the drop and the sweep need;
 //! - [`dropcutter`]: exact drop-cutter of cone / ball / flat tools against the planar facets;
+//! - [`raster`]: the raster passes: every scan line dropped and handed to the reduction;
 //! - [`toolpath`]: collinear point reduction of scan lines;
 //! - [`gcode`]: streaming G-code writer (LinuxCNC, GRBL, Mach3) and time estimates;
 //! - [`safety`]: machine-limit checks run before any G-code byte is written;
@@ -16,20 +18,24 @@
 //! Toolpath points are tool-tip positions in that frame.
 
 pub mod bench;
+pub mod cutter;
 pub mod dropcutter;
 pub mod export;
 pub mod gcode;
 pub mod milled;
+pub mod raster;
 pub mod safety;
 pub mod surface;
+#[cfg(test)]
+pub(crate) mod testutil;
 pub mod toolpath;
 
 use serde::{Deserialize, Serialize};
 
-pub use dropcutter::{drop_cutter, drop_cutter_reduced, Pass, PassKind, Toolpath};
 pub use export::{heightmap_png16, stl};
 pub use gcode::{write_gcode, GcodeStats};
 pub use milled::milled_surface;
+pub use raster::{drop_cutter, drop_cutter_reduced, Pass, PassKind, Toolpath};
 pub use safety::check_safety;
 pub use surface::surface_raster;
 pub use toolpath::{reduce_line, reduce_toolpath};

@@ -51,7 +51,7 @@ pub fn surface_raster(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::machining::dropcutter::tests::random_field;
+    use crate::machining::testutil::random_field;
     use rand::SeedableRng;
     use rand_pcg::Pcg64;
 

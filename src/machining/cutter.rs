@@ -103,16 +103,6 @@ impl Cutter {
         }
     }
 
-    /// Profile height, `INFINITY` beyond the reach.
-    #[inline]
-    pub fn f_or_inf(&self, r: f64) -> f64 {
-        if r > self.reach {
-            f64::INFINITY
-        } else {
-            self.f(r)
-        }
-    }
-
     /// Largest radius at which the profile is still below `d` (capped at the reach):
     /// points farther away are raised by ≥ d and cannot beat a candidate d lower than them.
     #[inline]

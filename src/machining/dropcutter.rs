@@ -21,18 +21,18 @@ use crate::types::{FacetField, Tool};
 
 /// Per-facet data precomputed once: the plane, its bounds and the tool's best offset.
 #[derive(Debug, Clone, Copy)]
-struct FacetData {
-    x0: f64,
-    y0: f64,
+pub(super) struct FacetData {
+    pub x0: f64,
+    pub y0: f64,
     /// Plane z = z0 + p·x + q·y in tile coordinates.
     z0: f64,
     p: f64,
     q: f64,
     /// Highest corner.
-    hmax: f64,
+    pub hmax: f64,
     /// Offset of the unconstrained maximiser from the tool axis, and f at it.
-    offx: f64,
-    offy: f64,
+    pub offx: f64,
+    pub offy: f64,
     f_off: f64,
 }
 
@@ -41,7 +41,7 @@ pub(crate) struct Dropper {
     facets: Vec<FacetData>,
     w: usize,
     h: usize,
-    s: f64,
+    pub(super) s: f64,
     pub cutter: Cutter,
     pub top: f64,
 }
@@ -102,7 +102,7 @@ impl Dropper {
     /// Exact touch height of the tool at axis (cx, cy) against one facet, if it can beat
     /// `best`. Coordinates are already shifted into the facet's tile copy.
     #[inline]
-    fn touch(&self, fd: &FacetData, cx: f64, cy: f64, best: f64) -> f64 {
+    pub(super) fn touch(&self, fd: &FacetData, cx: f64, cy: f64, best: f64) -> f64 {
         let c = &self.cutter;
         let (x1, y1) = (fd.x0 + self.s, fd.y0 + self.s);
         let ddx = (fd.x0 - cx).max(cx - x1).max(0.0);
@@ -162,6 +162,15 @@ impl Dropper {
             }
         }
         out
+    }
+
+    /// The facet of grid cell (ix, iy) of the periodic tiling, and the offset that shifts
+    /// world coordinates into its tile copy (subtract it).
+    #[inline]
+    pub(super) fn cell(&self, ix: i64, iy: i64) -> (&FacetData, f64, f64) {
+        let (jx, jy) = (ix.rem_euclid(self.w as i64), iy.rem_euclid(self.h as i64));
+        let fd = &self.facets[jy as usize * self.w + jx as usize];
+        (fd, (ix - jx) as f64 * self.s, (iy - jy) as f64 * self.s)
     }
 
     /// Lowest tip z (design frame) at tool axis (cx, cy).
@@ -232,7 +241,13 @@ mod tests {
                 if (li + case) % 3 != 0 {
                     continue;
                 }
-                for pt in line {
+                // The raster positions (vertices inserted between them sit on the drop
+                // surface's ridges and jumps, where sampling converges badly).
+                let on_raster = |pt: &&[f64; 3]| {
+                    let k = pt[0] / 0.3;
+                    (k - k.round()).abs() < 1e-9
+                };
+                for pt in line.iter().filter(on_raster) {
                     let z = pt[2] + top;
                     let (coarse, fine) = brute_drop(&field, &tool, pt[0], pt[1]);
                     assert!(

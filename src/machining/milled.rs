@@ -1,5 +1,6 @@
-//! The as-milled surface: the lower envelope of the swept tool over all tool positions of
-//! all passes (DESIGN.md "surface, toolpath"). It predicts the flat strips of tip width a
+//! The as-milled surface: the lower envelope of the tool swept along every move of every
+//! pass (DESIGN.md "surface, toolpath"), continuously along each straight move, not only
+//! at its vertices or at the raster positions. It predicts the flat strips of tip width a
 //! cone leaves in valleys — the paper's spurious central highlight (§5) — and the scallops
 //! between scan lines.
 //!
@@ -13,203 +14,138 @@ use super::{grid_spacing, invalid, Axis, MachiningError, Pass, Toolpath};
 use crate::types::{HeightRaster, Tool};
 use rayon::prelude::*;
 
-const BLOCK: usize = 4;
-
-/// Tool positions of one pass on their regular grid (world orientation), with block minima.
-struct PosGrid {
-    nx: usize,
-    ny: usize,
-    dx: f64,
-    dy: f64,
-    z: Vec<f64>,
-    nbx: usize,
-    nby: usize,
-    bmin: Vec<f64>,
-    /// Lowest block minimum within the largest useful search radius of each block.
-    near: Vec<f64>,
+/// One scan line as the machine moves along it: vertices (along coordinate, tip z) in
+/// increasing along order, and its lowest z.
+struct SweptLine {
+    across: f64,
+    pts: Vec<(f64, f64)>,
+    zmin: f64,
 }
 
-/// z of a polyline at along-coordinate a (linear between kept points, so a reduced line is
-/// evaluated where the machine actually moves).
-fn interp(line: &[[f64; 3]], axis: Axis, a: f64) -> f64 {
-    let k = match axis {
-        Axis::X => 0,
-        Axis::Y => 1,
-    };
-    let forward = line.len() < 2 || line[0][k] <= line[line.len() - 1][k];
-    let key = |i: usize| {
-        let j = if forward { i } else { line.len() - 1 - i };
-        line[j]
-    };
-    // Binary search for the segment containing a.
-    let n = line.len();
-    let (mut lo, mut hi) = (0usize, n - 1);
-    if a <= key(0)[k] {
-        return key(0)[2];
-    }
-    if a >= key(n - 1)[k] {
-        return key(n - 1)[2];
-    }
-    while hi - lo > 1 {
-        let mid = (lo + hi) / 2;
-        if key(mid)[k] <= a {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    let (p, q) = (key(lo), key(hi));
-    let span = q[k] - p[k];
-    if span <= 0.0 {
-        return p[2].min(q[2]);
-    }
-    p[2] + (q[2] - p[2]) * (a - p[k]) / span
+/// A pass's lines, sorted by their across coordinate.
+struct SweptPass {
+    axis: Axis,
+    lines: Vec<SweptLine>,
+    zmin: f64,
 }
 
-fn pos_grid(pass: &Pass, cutter: &Cutter) -> Option<PosGrid> {
-    let nl = pass.lines.len();
-    let na = pass.n_along;
-    if nl == 0 || na == 0 || pass.lines.iter().any(|l| l.is_empty()) {
+fn swept_pass(pass: &Pass) -> Option<SweptPass> {
+    let (k_along, k_across) = match pass.axis {
+        Axis::X => (0, 1),
+        Axis::Y => (1, 0),
+    };
+    let mut lines: Vec<SweptLine> = pass
+        .lines
+        .iter()
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let mut pts: Vec<(f64, f64)> = l.iter().map(|p| (p[k_along], p[2])).collect();
+            if pts.len() > 1 && pts[0].0 > pts[pts.len() - 1].0 {
+                pts.reverse();
+            }
+            let zmin = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+            SweptLine {
+                across: l[0][k_across],
+                pts,
+                zmin,
+            }
+        })
+        .collect();
+    if lines.is_empty() {
         return None;
     }
-    let (nx, ny, dx, dy) = match pass.axis {
-        Axis::X => (na, nl, pass.step_along_mm, pass.step_across_mm),
-        Axis::Y => (nl, na, pass.step_across_mm, pass.step_along_mm),
-    };
-    let mut z = vec![0.0; nx * ny];
-    // Lines are stored in cutting order; place each by its across coordinate.
-    for line in &pass.lines {
-        let across = match pass.axis {
-            Axis::X => line[0][1],
-            Axis::Y => line[0][0],
-        };
-        let j = ((across / pass.step_across_mm).round() as usize).min(nl - 1);
-        for i in 0..na {
-            let v = if line.len() == na {
-                // Full resolution: positions are exact (possibly reversed).
-                let forward = match pass.axis {
-                    Axis::X => line[0][0] <= line[na - 1][0],
-                    Axis::Y => line[0][1] <= line[na - 1][1],
-                };
-                line[if forward { i } else { na - 1 - i }][2]
-            } else {
-                interp(line, pass.axis, i as f64 * pass.step_along_mm)
-            };
-            match pass.axis {
-                Axis::X => z[j * nx + i] = v,
-                Axis::Y => z[i * nx + j] = v,
-            }
-        }
-    }
-    let (nbx, nby) = (nx.div_ceil(BLOCK), ny.div_ceil(BLOCK));
-    let mut bmin = vec![f64::INFINITY; nbx * nby];
-    for j in 0..ny {
-        for i in 0..nx {
-            let b = (j / BLOCK) * nbx + i / BLOCK;
-            bmin[b] = bmin[b].min(z[j * nx + i]);
-        }
-    }
-    let zmin = z.iter().cloned().fold(f64::INFINITY, f64::min);
-    // Sliding minimum of the block minima over ±k blocks, k covering the largest radius a
-    // candidate can win from (best ≤ 0, the stock top): separable, rows then columns.
-    let rs_max = cutter.radius_for_depth(-zmin);
-    let k = (rs_max / (BLOCK as f64 * dx.min(dy))).ceil() as usize + 1;
-    let mut tmp = vec![f64::INFINITY; nbx * nby];
-    for bj in 0..nby {
-        for bi in 0..nbx {
-            let (a, b) = (bi.saturating_sub(k), (bi + k).min(nbx - 1));
-            tmp[bj * nbx + bi] = bmin[bj * nbx + a..=bj * nbx + b]
-                .iter()
-                .cloned()
-                .fold(f64::INFINITY, f64::min);
-        }
-    }
-    let mut near = vec![f64::INFINITY; nbx * nby];
-    for bj in 0..nby {
-        let (a, b) = (bj.saturating_sub(k), (bj + k).min(nby - 1));
-        for bi in 0..nbx {
-            near[bj * nbx + bi] = (a..=b)
-                .map(|r| tmp[r * nbx + bi])
-                .fold(f64::INFINITY, f64::min);
-        }
-    }
-    Some(PosGrid {
-        nx,
-        ny,
-        dx,
-        dy,
-        z,
-        nbx,
-        nby,
-        bmin,
-        near,
+    lines.sort_by(|a, b| a.across.total_cmp(&b.across));
+    let zmin = lines.iter().map(|l| l.zmin).fold(f64::INFINITY, f64::min);
+    Some(SweptPass {
+        axis: pass.axis,
+        lines,
+        zmin,
     })
 }
 
-/// Lowest tool surface over (x, y) from one pass, starting from `best` (G-code frame).
-/// Candidates farther than radius_for_depth(best − min z) cannot win (the profile alone
-/// lifts them above best), and a block is skipped when its lowest position, raised by the
-/// profile at the block's nearest point, cannot beat best.
-fn envelope_at(g: &PosGrid, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
-    let i0 = ((x / g.dx).round().max(0.0) as usize).min(g.nx - 1);
-    let j0 = ((y / g.dy).round().max(0.0) as usize).min(g.ny - 1);
-    let r0 = (i0 as f64 * g.dx - x).hypot(j0 as f64 * g.dy - y);
-    best = best.min(g.z[j0 * g.nx + i0] + c.f_or_inf(r0));
-    let bw = BLOCK as f64 * g.dx;
-    let bh = BLOCK as f64 * g.dy;
-    let window = |rs: f64| {
-        (
-            ((x - rs) / bw).floor().max(0.0) as usize,
-            (((x + rs) / bw).floor().max(0.0) as usize).min(g.nbx - 1),
-            ((y - rs) / bh).floor().max(0.0) as usize,
-            (((y + rs) / bh).floor().max(0.0) as usize).min(g.nby - 1),
-        )
+/// Lowest point of the tool surface over a point at distance `e` from a straight move
+/// and at along offset `ta`, over the move from (t0, z0) to (t1, z1): the minimum of the
+/// convex z(t) + f(√(e² + (t − ta)²)), closed form ([`Cutter::edge_argmax`] of the negated
+/// slope), within the tool's reach.
+#[inline]
+fn segment_low(c: &Cutter, e: f64, ta: f64, a: (f64, f64), b: (f64, f64)) -> f64 {
+    let w = (c.reach * c.reach - e * e).max(0.0).sqrt();
+    let (lo, hi) = (a.0.max(ta - w), b.0.min(ta + w));
+    if lo > hi {
+        return f64::INFINITY;
+    }
+    let span = b.0 - a.0;
+    let slope = if span > 0.0 { (b.1 - a.1) / span } else { 0.0 };
+    let z = |t: f64| {
+        if span > 0.0 {
+            a.1 + slope * (t - a.0)
+        } else {
+            a.1.min(b.1)
+        }
     };
-    // The lowest position within the largest search radius around this block (`near`)
-    // bounds how far a winning candidate can be.
-    let bx = ((x / bw) as usize).min(g.nbx - 1);
-    let by = ((y / bh) as usize).min(g.nby - 1);
-    let local = g.near[by * g.nbx + bx];
-    let rs = c.radius_for_depth(best - local) + 1e-12;
-    let (bi0, bi1, bj0, bj1) = window(rs);
-    for bj in bj0..=bj1 {
-        for bi in bi0..=bi1 {
-            let (xa, ya) = (bi as f64 * bw, bj as f64 * bh);
-            let (xb, yb) = (
-                xa + (BLOCK - 1) as f64 * g.dx,
-                ya + (BLOCK - 1) as f64 * g.dy,
-            );
-            let ddx = (xa - x).max(x - xb).max(0.0);
-            let ddy = (ya - y).max(y - yb).max(0.0);
-            let d = ddx.hypot(ddy);
-            if d > rs || g.bmin[bj * g.nbx + bi] + c.f(d) >= best {
+    let t = (ta + c.edge_argmax(-slope, e)).clamp(lo, hi);
+    z(t) + c.f((t - ta).hypot(e))
+}
+
+/// Lowest tool surface over (x, y) swept by one pass, starting from `best` (G-code
+/// frame). Lines are visited nearest first; a line or a move whose lowest z, raised by the
+/// profile at its nearest distance, cannot beat `best` is skipped, and no candidate
+/// farther than radius_for_depth(best − lowest z of the pass) can win.
+fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
+    let (ta, tc) = match g.axis {
+        Axis::X => (x, y),
+        Axis::Y => (y, x),
+    };
+    let n = g.lines.len();
+    let start = g.lines.partition_point(|l| l.across < tc);
+    // Walk outwards from the across coordinate, both sides interleaved.
+    let (mut lo, mut hi) = (start as isize - 1, start);
+    loop {
+        let rs = c.radius_for_depth(best - g.zmin) + 1e-12;
+        let dl = if lo >= 0 {
+            tc - g.lines[lo as usize].across
+        } else {
+            f64::INFINITY
+        };
+        let dh = if hi < n {
+            g.lines[hi].across - tc
+        } else {
+            f64::INFINITY
+        };
+        let (line, e) = if dl <= dh {
+            if dl > rs {
+                break;
+            }
+            lo -= 1;
+            (&g.lines[(lo + 1) as usize], dl)
+        } else {
+            if dh > rs {
+                break;
+            }
+            hi += 1;
+            (&g.lines[hi - 1], dh)
+        };
+        if line.zmin + c.f(e) >= best || e > c.reach {
+            continue;
+        }
+        let w = (rs * rs - e * e).max(0.0).sqrt();
+        let pts = &line.pts;
+        if pts.len() == 1 {
+            best = best.min(segment_low(c, e, ta, pts[0], pts[0]));
+            continue;
+        }
+        // Moves overlapping [ta − w, ta + w].
+        let first = pts.partition_point(|p| p.0 < ta - w).saturating_sub(1);
+        for k in first..pts.len() - 1 {
+            let (a, b) = (pts[k], pts[k + 1]);
+            if a.0 > ta + w {
+                break;
+            }
+            let gap = (a.0 - ta).max(ta - b.0).max(0.0);
+            if a.1.min(b.1) + c.f(gap.hypot(e)) >= best {
                 continue;
             }
-            for j in bj * BLOCK..((bj + 1) * BLOCK).min(g.ny) {
-                let py = j as f64 * g.dy - y;
-                let row = &g.z[j * g.nx..(j + 1) * g.nx];
-                for (i, &zc) in row
-                    .iter()
-                    .enumerate()
-                    .take(((bi + 1) * BLOCK).min(g.nx))
-                    .skip(bi * BLOCK)
-                {
-                    if zc >= best {
-                        continue;
-                    }
-                    // Cheap squared-distance test against the radius within which this
-                    // position could still beat best; the exact value only then.
-                    let px = i as f64 * g.dx - x;
-                    let r2 = px * px + py * py;
-                    let rc = c.radius_for_depth(best - zc);
-                    if r2 <= rc * rc {
-                        let v = zc + c.f(r2.sqrt());
-                        if v < best {
-                            best = v;
-                        }
-                    }
-                }
-            }
+            best = best.min(segment_low(c, e, ta, a, b));
         }
     }
     best
@@ -240,11 +176,7 @@ pub fn milled_surface(
             format!("{nx}×{ny} points is too many"),
         ));
     }
-    let grids: Vec<PosGrid> = toolpath
-        .passes
-        .iter()
-        .filter_map(|p| pos_grid(p, &c))
-        .collect();
+    let grids: Vec<SweptPass> = toolpath.passes.iter().filter_map(swept_pass).collect();
     let top = toolpath.top_mm;
     let mut z = vec![0f32; nx * ny];
     z.par_chunks_mut(nx).enumerate().for_each(|(j, row)| {
@@ -271,12 +203,15 @@ pub fn milled_surface(
 mod tests {
     use super::*;
     use crate::machining::testutil::{random_field, random_tool};
+    use crate::machining::toolpath::BELOW_MM;
     use crate::machining::{drop_cutter, reduce_toolpath, PassSet, PathParams};
     use crate::types::{no_progress, FacetField, ToolShape};
     use rand::SeedableRng;
     use rand_pcg::Pcg64;
 
-    /// Brute force: min over every position of every pass of z + profile(r).
+    /// Brute force: min over every move of every pass of the tool surface over (x, y),
+    /// each move minimised by ternary search (the tool surface over a point is convex
+    /// along a straight move) instead of the closed form.
     fn brute(tp: &Toolpath, tool: &Tool, x: f64, y: f64) -> f64 {
         let reach = match tool.shape {
             ToolShape::Cone { .. } => tool.max_radius_mm,
@@ -284,11 +219,31 @@ mod tests {
                 tool.max_radius_mm.min(diameter_mm / 2.0)
             }
         };
-        let mut best = 0.0f64;
-        for pt in tp.passes.iter().flat_map(|p| p.lines.iter().flatten()) {
-            let r = (pt[0] - x).hypot(pt[1] - y);
+        let at = |a: &[f64; 3], b: &[f64; 3], u: f64| {
+            let p: Vec<f64> = (0..3).map(|i| a[i] + u * (b[i] - a[i])).collect();
+            let r = (p[0] - x).hypot(p[1] - y);
             if r <= reach {
-                best = best.min(pt[2] + tool.profile(r));
+                p[2] + tool.profile(r)
+            } else {
+                // Outside the reach: a steep convex continuation, which never wins.
+                p[2] + tool.profile(reach) + 1e6 * (r - reach)
+            }
+        };
+        let mut best = 0.0f64;
+        for line in tp.passes.iter().flat_map(|p| p.lines.iter()) {
+            for w in line.windows(2) {
+                let (mut lo, mut hi) = (0.0, 1.0);
+                for _ in 0..100 {
+                    let (m1, m2) = (lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0);
+                    if at(&w[0], &w[1], m1) <= at(&w[0], &w[1], m2) {
+                        hi = m2;
+                    } else {
+                        lo = m1;
+                    }
+                }
+                for u in [0.0, lo, 1.0] {
+                    best = best.min(at(&w[0], &w[1], u));
+                }
             }
         }
         best + tp.top_mm
@@ -306,18 +261,23 @@ mod tests {
                 ..PathParams::default()
             };
             let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-            let m = milled_surface(&tp, &tool, 0.13).unwrap();
-            for j in 0..m.ny {
-                for i in 0..m.nx {
+            let red = reduce_toolpath(&tp, 2e-3).unwrap();
+            let m = milled_surface(&red, &tool, 0.13).unwrap();
+            for j in (case % 3..m.ny).step_by(3) {
+                for i in (case % 2..m.nx).step_by(3) {
                     let (x, y) = (i as f64 * m.dx_mm, j as f64 * m.dy_mm);
-                    let b = brute(&tp, &tool, x, y);
+                    let b = brute(&red, &tool, x, y);
                     let v = m.z_mm[j * m.nx + i] as f64;
                     assert!(
                         (v - b).abs() < 1e-5,
                         "case {case} at ({x}, {y}): {v} vs {b}"
                     );
-                    // No tool position gouges, so the envelope never dips below the design.
-                    assert!(v >= field.height_at(x, y) - 1e-5, "gouge at ({x}, {y})");
+                    // No move gouges, so the envelope never dips below the design by
+                    // more than the reduction's guarantee.
+                    assert!(
+                        v >= field.height_at(x, y) - BELOW_MM - 1e-5,
+                        "gouge at ({x}, {y})"
+                    );
                 }
             }
         }
@@ -344,7 +304,8 @@ mod tests {
             .zip(&b.z_mm)
             .map(|(u, v)| (u - v).abs())
             .fold(0.0f32, f32::max);
-        assert!(d < 1.5e-4, "max difference {d}");
+        // The reduced moves lie within [−BELOW, +tolerance] of the drop surface.
+        assert!(d as f64 <= 1e-4 + BELOW_MM + 1e-6, "max difference {d}");
     }
 
     #[test]

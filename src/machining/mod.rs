@@ -2,6 +2,8 @@
 //! "surface, toolpath" and §4 "G-code frame").
 //!
 //! - [`surface`]: the designed surface as a height raster at the machine step;
+//! - [`along`]: the drop surface between raster positions: vertices where a chord would
+//!   pass under it;
 //! - [`cutter`]: the tool's radial profile and the closed forms the drop and the sweep need;
 //! - [`dropcutter`]: exact drop-cutter of cone / ball / flat tools against the planar facets;
 //! - [`raster`]: the raster passes: every scan line dropped and handed to the reduction;
@@ -17,6 +19,7 @@
 //! ([`FacetField::top_mm`](crate::types::FacetField::top_mm)), negative into the stock.
 //! Toolpath points are tool-tip positions in that frame.
 
+pub mod along;
 pub mod bench;
 pub mod cutter;
 pub mod dropcutter;

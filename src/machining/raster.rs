@@ -2,6 +2,7 @@
 //! machine step): plan the passes, drop the cutter at every position of every scan line,
 //! and hand each line to the point reduction.
 
+use super::along::Line;
 use super::dropcutter::{steep_facets, Dropper};
 use super::{grid_spacing, invalid, Axis, Direction, MachiningError, Milling, PassSet, PathParams};
 use crate::types::{FacetField, Progress, Tool};
@@ -77,6 +78,13 @@ struct PassPlan {
     across: f64,
     /// For roughing: (stock to leave, level).
     rough: Option<(f64, f64)>,
+}
+
+fn line_xy(axis: Axis, across: f64, along: f64) -> (f64, f64) {
+    match axis {
+        Axis::X => (along, across),
+        Axis::Y => (across, along),
+    }
 }
 
 fn check_params(p: &PathParams) -> Result<(), MachiningError> {
@@ -260,20 +268,33 @@ fn run(
                 return None;
             }
             let plan = &plans[job.pass];
-            let mut pts = Vec::with_capacity(plan.n_along);
-            for k in 0..plan.n_along {
-                let kk = if job.reverse { plan.n_along - 1 - k } else { k };
-                let a = kk as f64 * plan.along;
-                let (x, y) = match plan.axis {
-                    Axis::X => (a, job.across),
-                    Axis::Y => (job.across, a),
-                };
-                let mut z = dropper.drop_at(x, y) - top;
-                if let Some((leave, level)) = plan.rough {
-                    z = (z + leave).max(level);
-                }
-                pts.push([x, y, z]);
-            }
+            let line = Line {
+                axis: plan.axis,
+                across: job.across,
+            };
+            let samples: Vec<(f64, f64)> = (0..plan.n_along)
+                .map(|k| {
+                    let kk = if job.reverse { plan.n_along - 1 - k } else { k };
+                    let a = kk as f64 * plan.along;
+                    let (x, y) = line_xy(plan.axis, job.across, a);
+                    (a, dropper.drop_at(x, y))
+                })
+                .collect();
+            // Vertices on the drop surface wherever a step's chord would pass under it.
+            // Roughing lifts the finishing surface by a convex map (max(z + leave, level)),
+            // which keeps every chord above the lifted surface.
+            let pts: Vec<[f64; 3]> = dropper
+                .follow(line, &samples)
+                .into_iter()
+                .map(|(a, zd)| {
+                    let (x, y) = line_xy(plan.axis, job.across, a);
+                    let mut z = zd - top;
+                    if let Some((leave, level)) = plan.rough {
+                        z = (z + leave).max(level);
+                    }
+                    [x, y, z]
+                })
+                .collect();
             let pts = match tol {
                 Some(t) => super::toolpath::reduce_line(&pts, t),
                 None => pts,

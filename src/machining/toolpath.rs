@@ -1,17 +1,33 @@
 //! Collinear point reduction of scan lines (DESIGN.md "surface, toolpath": each facet is
 //! planar, so a line through 30 facets needs a few moves per facet, not 1200 points).
 //!
-//! Greedy with an exact guarantee: from the last kept point, a segment to point j is
-//! accepted only if *every* dropped point in between lies within the tolerance of it.
-//! Points are parameterised by their distance t along the line; each dropped point k
-//! bounds the segment's slope dz/dt to the window [(z_k − tol − z_a)/t_k, (z_k + tol − z_a)/t_k],
-//! so checking all dropped points is the intersection of windows, O(1) per point. The test
-//! is on vertical (and lateral) deviation, which bounds the perpendicular distance.
+//! Greedy with an exact, **one-sided** guarantee: from the last kept point, a move to point
+//! j is accepted only if every dropped point k in between lies at most `tolerance` below
+//! it (material left) and at most [`DROPPED_BELOW_MM`] above it (the move passing under
+//! the drop surface). Points are parameterised by their distance t along the line; each
+//! dropped point bounds the move's slope dz/dt to a window, so checking all dropped points
+//! is the intersection of windows, O(1) per point.
+//!
+//! **Along the whole move.** The input polyline follows the drop surface Z to within
+//! [`super::along::INSERT_MM`] between its vertices (see [`super::along`]). On each of its
+//! steps, a straight move that is at least Z_k − (BELOW − INSERT) at both ends stays at
+//! least Z − BELOW in between (the step's chord is linear, and Z rises at most INSERT above
+//! it). So no reduced move passes more than [`BELOW_MM`] under the drop surface anywhere.
 
+use super::along::INSERT_MM;
 use super::{invalid, MachiningError, Toolpath};
 
-/// Reduce one polyline of tool-tip points. Keeps the first and last points; every kept point
-/// is an original point; every original point is within `tol_mm` of the reduced polyline.
+/// The most a reduced move may pass below the exact drop surface anywhere along it.
+pub const BELOW_MM: f64 = 0.25e-3;
+
+/// How far below a dropped vertex a move may pass (the rest of [`BELOW_MM`] is the room
+/// the input polyline takes between its vertices).
+pub const DROPPED_BELOW_MM: f64 = BELOW_MM - INSERT_MM;
+
+/// Reduce one scan line of tool-tip points (straight in XY, z on the drop surface).
+/// Keeps the first and last points; every kept point is an original point; every dropped
+/// point lies in [move − `tol_mm`, move + [`DROPPED_BELOW_MM`]]. A polyline that is not
+/// straight in XY is returned as it is.
 pub fn reduce_line(pts: &[[f64; 3]], tol_mm: f64) -> Vec<[f64; 3]> {
     let n = pts.len();
     if n <= 2 {
@@ -24,66 +40,46 @@ pub fn reduce_line(pts: &[[f64; 3]], tol_mm: f64) -> Vec<[f64; 3]> {
         return pts.to_vec();
     }
     let (ux, uy) = (dx / len, dy / len);
-    // Along-line parameter t and lateral offset w of each point.
-    let tw = |p: &[f64; 3]| {
-        let (rx, ry) = (p[0] - x0, p[1] - y0);
-        (rx * ux + ry * uy, -rx * uy + ry * ux)
-    };
-    let planar = pts.iter().all(|p| tw(p).1.abs() <= 1e-12);
-    // With a lateral component, split the tolerance so the combined distance stays ≤ tol.
-    let tz = if planar {
-        tol_mm
-    } else {
-        tol_mm * std::f64::consts::FRAC_1_SQRT_2
-    };
-    let tl = if planar { f64::INFINITY } else { tz };
+    let t_of = |p: &[f64; 3]| (p[0] - x0) * ux + (p[1] - y0) * uy;
+    if pts
+        .iter()
+        .any(|p| (-(p[0] - x0) * uy + (p[1] - y0) * ux).abs() > 1e-12)
+    {
+        return pts.to_vec();
+    }
+    let (below, above) = (DROPPED_BELOW_MM, tol_mm);
 
     let mut out = Vec::with_capacity(16);
     out.push(pts[0]);
     let mut a = 0usize;
-    let (mut ta, mut wa) = tw(&pts[0]);
+    let mut ta = t_of(&pts[0]);
     let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-    let (mut wlo, mut whi) = (f64::NEG_INFINITY, f64::INFINITY);
     let mut j = 1;
     while j < n {
-        let (t, w) = tw(&pts[j]);
+        let t = t_of(&pts[j]);
         let dt = t - ta;
         let za = pts[a][2];
         let ok = dt > 0.0 && {
             let sz = (pts[j][2] - za) / dt;
-            let sw = (w - wa) / dt;
-            sz >= lo && sz <= hi && sw >= wlo && sw <= whi
+            sz >= lo && sz <= hi
         };
         if ok {
-            lo = lo.max((pts[j][2] - tz - za) / dt);
-            hi = hi.min((pts[j][2] + tz - za) / dt);
-            if tl.is_finite() {
-                wlo = wlo.max((w - tl - wa) / dt);
-                whi = whi.min((w + tl - wa) / dt);
-            }
+            // The move may pass at most `below` under and `above` over point j.
+            lo = lo.max((pts[j][2] - below - za) / dt);
+            hi = hi.min((pts[j][2] + above - za) / dt);
             j += 1;
         } else if a == j - 1 {
             // Not monotone in t (duplicate / backtracking point): keep it as is.
             out.push(pts[j]);
             a = j;
-            (ta, wa) = (t, w);
-            (lo, hi, wlo, whi) = (
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-            );
+            ta = t;
+            (lo, hi) = (f64::NEG_INFINITY, f64::INFINITY);
             j += 1;
         } else {
             a = j - 1;
             out.push(pts[a]);
-            (ta, wa) = tw(&pts[a]);
-            (lo, hi, wlo, whi) = (
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-            );
+            ta = t_of(&pts[a]);
+            (lo, hi) = (f64::NEG_INFINITY, f64::INFINITY);
         }
     }
     if out.last() != Some(&pts[n - 1]) {
@@ -120,43 +116,37 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
 
-    /// Distance from p to segment ab in 3-D.
-    fn seg_dist(p: &[f64; 3], a: &[f64; 3], b: &[f64; 3]) -> f64 {
-        let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let ap = [p[0] - a[0], p[1] - a[1], p[2] - a[2]];
-        let l2 = ab.iter().map(|v| v * v).sum::<f64>();
-        let t = if l2 > 0.0 {
-            (ab.iter().zip(&ap).map(|(u, v)| u * v).sum::<f64>() / l2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        (0..3)
-            .map(|i| (ap[i] - t * ab[i]).powi(2))
-            .sum::<f64>()
-            .sqrt()
+    /// z of the reduced polyline at along coordinate x (lines run along x here).
+    fn z_at(red: &[[f64; 3]], x: f64) -> f64 {
+        let w = red
+            .windows(2)
+            .find(|w| (w[0][0].min(w[1][0]) <= x) && (x <= w[0][0].max(w[1][0])))
+            .expect("covered");
+        let span = w[1][0] - w[0][0];
+        if span == 0.0 {
+            return w[0][2].max(w[1][2]);
+        }
+        w[0][2] + (w[1][2] - w[0][2]) * (x - w[0][0]) / span
     }
 
-    fn max_dev(orig: &[[f64; 3]], red: &[[f64; 3]]) -> f64 {
-        orig.iter()
-            .map(|p| {
-                red.windows(2)
-                    .map(|s| seg_dist(p, &s[0], &s[1]))
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .fold(0.0, f64::max)
+    /// (deepest the reduced line passes below a point, highest above one).
+    fn deviations(orig: &[[f64; 3]], red: &[[f64; 3]]) -> (f64, f64) {
+        orig.iter().fold((0.0f64, 0.0f64), |(b, a), p| {
+            let d = z_at(red, p[0]) - p[2];
+            (b.max(-d), a.max(d))
+        })
     }
 
     #[test]
-    fn every_point_within_tolerance_random_lines() {
+    fn every_point_within_the_one_sided_window_random_lines() {
         let mut rng = Pcg64::seed_from_u64(7);
         for case in 0..200 {
             let n = rng.gen_range(3..300);
-            let tol = [0.0005, 0.001, 0.01][case % 3];
+            let tol: f64 = [0.0005, 0.001, 0.01, 0.0][case % 4];
             // Piecewise-linear profile with noise and jumps, possibly reversed.
             let mut z = 0.0;
             let mut slope = rng.gen_range(-1.0..1.0);
             let rev = rng.gen_bool(0.5);
-            let lateral = case % 5 == 0;
             let pts: Vec<[f64; 3]> = (0..n)
                 .map(|i| {
                     if rng.gen_bool(0.05) {
@@ -165,14 +155,9 @@ mod tests {
                     if rng.gen_bool(0.02) {
                         z += rng.gen_range(-0.3..0.3);
                     }
-                    z += slope * 0.0254 + rng.gen_range(-1.0..1.0) * tol * 0.3;
+                    z += slope * 0.0254 + rng.gen_range(-1.0..1.0) * tol.max(1e-4) * 0.3;
                     let x = if rev { (n - i) as f64 } else { i as f64 } * 0.0254;
-                    let y = if lateral {
-                        rng.gen_range(-1.0..1.0) * tol * 0.5
-                    } else {
-                        1.0
-                    };
-                    [x, y, z]
+                    [x, 1.0, z]
                 })
                 .collect();
             let red = reduce_line(&pts, tol);
@@ -182,12 +167,32 @@ mod tests {
                 red.iter().all(|p| pts.contains(p)),
                 "kept points are originals"
             );
-            let d = max_dev(&pts, &red);
+            let (below, above) = deviations(&pts, &red);
             assert!(
-                d <= tol * (1.0 + 1e-9) + 1e-12,
-                "case {case}: dev {d} > tol {tol}"
+                below <= DROPPED_BELOW_MM * (1.0 + 1e-9) + 1e-12,
+                "case {case}: {below} below a dropped point"
+            );
+            assert!(
+                above <= tol * (1.0 + 1e-9) + 1e-12,
+                "case {case}: {above} above a dropped point, tolerance {tol}"
             );
         }
+    }
+
+    #[test]
+    fn the_window_is_one_sided() {
+        // A ridge one point high: a two-sided window of 0.1 would drop it and pass 0.1
+        // under it; the one-sided window keeps it.
+        let mut pts: Vec<[f64; 3]> = (0..11).map(|i| [i as f64, 0.0, 0.0]).collect();
+        pts[3][2] = 0.05;
+        let red = reduce_line(&pts, 0.1);
+        assert!(red.contains(&pts[3]), "{red:?}");
+        // A dip of the same size is within the tolerance above it: dropped (the greedy
+        // keeps point 2, where the move from 0 towards the dip would pass under 1 and 2).
+        pts[3][2] = -0.05;
+        let red = reduce_line(&pts, 0.1);
+        assert!(!red.contains(&pts[3]), "{red:?}");
+        assert_eq!(red.len(), 3, "{red:?}");
     }
 
     #[test]
@@ -209,16 +214,25 @@ mod tests {
             .collect();
         let red = reduce_line(&pts, 1e-4);
         assert!(red.len() <= 4, "{} points", red.len());
-        assert!(max_dev(&pts, &red) <= 1e-4);
+        let (below, above) = deviations(&pts, &red);
+        assert!(below <= DROPPED_BELOW_MM && above <= 1e-4);
     }
 
     #[test]
     fn middle_only_check_would_fail_here() {
-        // A bump away from the middle: checking only the middle point would drop it.
+        // A dip away from the middle: checking only the middle point would drop it.
         let mut pts: Vec<[f64; 3]> = (0..11).map(|i| [i as f64, 0.0, 0.0]).collect();
-        pts[2][2] = 1.0;
+        pts[2][2] = -1.0;
         let red = reduce_line(&pts, 0.1);
         assert!(red.contains(&pts[2]));
-        assert!(max_dev(&pts, &red) <= 0.1);
+        assert!(deviations(&pts, &red).1 <= 0.1);
+    }
+
+    #[test]
+    fn lines_not_straight_in_xy_are_kept_whole() {
+        let pts: Vec<[f64; 3]> = (0..5)
+            .map(|i| [i as f64, (i % 2) as f64 * 1e-6, 0.0])
+            .collect();
+        assert_eq!(reduce_line(&pts, 0.1), pts);
     }
 }

@@ -1,0 +1,301 @@
+//! The drop surface *between* raster positions, so that no move of a scan line passes
+//! under it (paper §4's drop-cutter, held along the whole move rather than at its ends).
+//!
+//! A scan line samples the drop surface Z (the lowest tip height that does not cut the
+//! design) at the machine step, and the machine moves straight between samples. Where a
+//! cone's flank meets a plateau at a wall top, Z has a ridge between two samples and the
+//! straight move cuts under it (by up to Δslope·step/4: 18 µm for the paper's 38° cone
+//! at 0.001 in). This module finds, for each step, how far Z rises above the chord, and
+//! inserts a vertex on Z where it rises more than [`INSERT_MM`].
+//!
+//! **Why it is exact.** Per facet F, the touch height G_F(c) = max over x in F and in reach
+//! of h(x) − f(|x − c|) is *concave* in the tool position c: h − f(|x − c|) is jointly
+//! concave in (x, c) (h is linear, f∘|·| convex) over a convex set, and maximising out x
+//! keeps concavity. Z = max_F G_F, and along a step G_F − chord is a concave function of
+//! one variable, so each facet's largest rise is found by golden-section search to
+//! ~10⁻¹⁰ of the step. Two cheap tests skip most facets: a facet whose highest corner,
+//! lowered by the profile at its distance from the step, cannot reach the lower end of the
+//! chord; and a facet touched in its interior at both ends, where G_F is linear.
+
+use super::dropcutter::Dropper;
+use super::Axis;
+
+/// A step whose chord lies more than this below the drop surface gets a vertex on it.
+pub const INSERT_MM: f64 = 0.05e-3;
+
+/// Golden-section iterations: the bracket shrinks to 0.618⁴⁸ ≈ 10⁻¹⁰ of the step.
+const GOLDEN_ITERATIONS: usize = 48;
+
+/// Deepest vertex insertion per raster step (each level at least halves nothing in
+/// particular, but in practice one or two levels close every ridge).
+const MAX_DEPTH: usize = 24;
+
+/// A scan line: its axis and across coordinate; positions are along coordinates.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Line {
+    pub axis: Axis,
+    pub across: f64,
+}
+
+impl Line {
+    #[inline]
+    fn xy(&self, along: f64) -> (f64, f64) {
+        match self.axis {
+            Axis::X => (along, self.across),
+            Axis::Y => (self.across, along),
+        }
+    }
+}
+
+impl Dropper {
+    /// The largest rise of the drop surface above the chord from (a, za) to (b, zb) on
+    /// `line` (design frame), and the along coordinate where it is. When the chord never
+    /// passes under the surface the value is ≤ 0 (and only bounds the rise from above).
+    pub(crate) fn chord_rise(&self, line: Line, a: f64, za: f64, b: f64, zb: f64) -> (f64, f64) {
+        let (lo, hi) = (a.min(b), a.max(b));
+        let len = b - a;
+        let chord = |t: f64| {
+            if len == 0.0 {
+                za.max(zb)
+            } else {
+                za + (zb - za) * (t - a) / len
+            }
+        };
+        let zmin = za.min(zb);
+        let c = &self.cutter;
+        // Beyond this distance the profile alone lifts any facet below the chord's low end.
+        let rs = c.radius_for_depth(self.top - zmin) + 1e-9;
+        let s = self.s;
+        let (x_lo, x_hi, y_lo, y_hi) = match line.axis {
+            Axis::X => (lo - rs, hi + rs, line.across - rs, line.across + rs),
+            Axis::Y => (line.across - rs, line.across + rs, lo - rs, hi + rs),
+        };
+        let mut best = (f64::NEG_INFINITY, a);
+        for iy in (y_lo / s).floor() as i64..=(y_hi / s).floor() as i64 {
+            for ix in (x_lo / s).floor() as i64..=(x_hi / s).floor() as i64 {
+                let (fd, ox, oy) = self.cell(ix, iy);
+                // The square in world coordinates, as (along, across) intervals.
+                let (wx0, wy0) = (fd.x0 + ox, fd.y0 + oy);
+                let (al0, ac0) = match line.axis {
+                    Axis::X => (wx0, wy0),
+                    Axis::Y => (wy0, wx0),
+                };
+                let (al1, ac1) = (al0 + s, ac0 + s);
+                let gap_along = (al0 - hi).max(lo - al1).max(0.0);
+                let gap_across = (ac0 - line.across).max(line.across - ac1).max(0.0);
+                let gap = gap_along.hypot(gap_across);
+                if gap > c.reach || fd.hmax - c.f(gap) <= zmin {
+                    continue;
+                }
+                // Touched in its interior at both ends: linear in between, never above a
+                // chord whose ends are at or above it.
+                let interior = |t: f64| {
+                    let (x, y) = line.xy(t);
+                    let (sx, sy) = (x - ox + fd.offx, y - oy + fd.offy);
+                    sx >= fd.x0 && sx <= fd.x0 + s && sy >= fd.y0 && sy <= fd.y0 + s
+                };
+                if interior(lo) && interior(hi) {
+                    continue;
+                }
+                // Where the facet is within reach at all.
+                let w = (c.reach * c.reach - gap_across * gap_across)
+                    .max(0.0)
+                    .sqrt();
+                let (t0, t1) = (lo.max(al0 - w), hi.min(al1 + w));
+                if t0 > t1 {
+                    continue;
+                }
+                let rise = |t: f64| {
+                    let (x, y) = line.xy(t);
+                    self.touch(fd, x - ox, y - oy, f64::NEG_INFINITY) - chord(t)
+                };
+                let found = golden_max(rise, t0, t1);
+                if found.0 > best.0 {
+                    best = found;
+                }
+            }
+        }
+        best
+    }
+
+    /// The polyline through `samples` (along coordinate, design-frame drop height, in
+    /// cutting order) with vertices on the drop surface inserted wherever a step's chord
+    /// passes more than [`INSERT_MM`] under it.
+    pub(crate) fn follow(&self, line: Line, samples: &[(f64, f64)]) -> Vec<(f64, f64)> {
+        let mut out = Vec::with_capacity(samples.len() + samples.len() / 8);
+        if let Some(&first) = samples.first() {
+            out.push(first);
+        }
+        for pair in samples.windows(2) {
+            self.refine(line, pair[0], pair[1], 0, &mut out);
+        }
+        out
+    }
+
+    fn refine(
+        &self,
+        line: Line,
+        a: (f64, f64),
+        b: (f64, f64),
+        depth: usize,
+        out: &mut Vec<(f64, f64)>,
+    ) {
+        if depth < MAX_DEPTH {
+            let (rise, t) = self.chord_rise(line, a.0, a.1, b.0, b.1);
+            if rise > INSERT_MM && t != a.0 && t != b.0 {
+                let (x, y) = line.xy(t);
+                let mid = (t, self.drop_at(x, y));
+                self.refine(line, a, mid, depth + 1, out);
+                self.refine(line, mid, b, depth + 1, out);
+                return;
+            }
+        }
+        out.push(b);
+    }
+}
+
+/// Maximum of a concave function on [lo, hi] (and where), by golden-section search,
+/// with both ends as candidates.
+fn golden_max(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
+    let mut best = (f(lo), lo);
+    let end = f(hi);
+    if end > best.0 {
+        best = (end, hi);
+    }
+    if hi - lo <= 0.0 {
+        return best;
+    }
+    const G: f64 = 0.618_033_988_749_894_8;
+    let (mut a, mut b) = (lo, hi);
+    let mut x1 = b - G * (b - a);
+    let mut x2 = a + G * (b - a);
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..GOLDEN_ITERATIONS {
+        if f1 < f2 {
+            a = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = a + G * (b - a);
+            f2 = f(x2);
+        } else {
+            b = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = b - G * (b - a);
+            f1 = f(x1);
+        }
+    }
+    for (v, t) in [(f1, x1), (f2, x2)] {
+        if v > best.0 {
+            best = (v, t);
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::machining::testutil::{random_field, random_tool};
+    use crate::types::{FacetField, Tool, ToolShape};
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64;
+
+    /// Dense sampling of Z − chord along a step (a lower bound of the largest rise).
+    fn sampled_rise(d: &Dropper, line: Line, a: (f64, f64), b: (f64, f64), n: usize) -> f64 {
+        (0..=n)
+            .map(|k| {
+                let t = a.0 + (b.0 - a.0) * k as f64 / n as f64;
+                let (x, y) = line.xy(t);
+                d.drop_at(x, y) - (a.1 + (b.1 - a.1) * k as f64 / n as f64)
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    #[test]
+    fn chord_rise_is_the_maximum_over_the_step() {
+        let mut rng = Pcg64::seed_from_u64(77);
+        for case in 0..60 {
+            let field = random_field(&mut rng, 3, 3, 1.0, if case % 2 == 0 { 0.5 } else { 1.5 });
+            let tool = random_tool(&mut rng, case % 3);
+            let d = Dropper::new(&field, &tool).unwrap();
+            for _ in 0..20 {
+                let axis = if rng.gen_bool(0.5) { Axis::X } else { Axis::Y };
+                let line = Line {
+                    axis,
+                    across: rng.gen_range(0.0..3.0),
+                };
+                let t0 = rng.gen_range(-0.5..3.0);
+                let t1 = t0 + rng.gen_range(-0.2..0.2);
+                let z = |t: f64| {
+                    let (x, y) = line.xy(t);
+                    d.drop_at(x, y)
+                };
+                let (a, b) = ((t0, z(t0)), (t1, z(t1)));
+                let (rise, at) = d.chord_rise(line, a.0, a.1, b.0, b.1);
+                let sampled = sampled_rise(&d, line, a, b, 4000);
+                assert!(
+                    rise.max(0.0) >= sampled - 1e-12,
+                    "case {case}: rise {rise} below a sampled {sampled}"
+                );
+                // The reported place really rises that much.
+                let chord_at =
+                    a.1 + (b.1 - a.1) * if t1 != t0 { (at - t0) / (t1 - t0) } else { 0.0 };
+                assert!((z(at) - chord_at - rise).abs() < 1e-9 || rise <= 0.0);
+                // And no more than sampling finds between samples 1/4000 of a step apart
+                // (the surface rises at most its slope times half that spacing).
+                assert!(
+                    rise.max(0.0) - sampled.max(0.0) < 5.0 * (t1 - t0).abs() / 4000.0 + 1e-9,
+                    "case {case}: rise {rise}, sampled {sampled}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn following_a_wall_top_leaves_no_step_under_the_surface() {
+        // A plateau at z = 0.3 beside a low floor: the paper's cone at the paper's step
+        // rides up the wall; between samples the plain chords cut under the ridge.
+        let field = FacetField {
+            w: 2,
+            h: 1,
+            facet_size_mm: 1.0,
+            p: vec![0.0, 0.0],
+            q: vec![0.0, 0.0],
+            z_mm: vec![0.0, 0.3],
+        };
+        let tool = Tool {
+            shape: ToolShape::Cone {
+                included_angle_deg: 38.0,
+                tip_diameter_mm: 0.1,
+            },
+            flute_length_mm: 3.0,
+            max_radius_mm: 2.0,
+        };
+        let d = Dropper::new(&field, &tool).unwrap();
+        let line = Line {
+            axis: Axis::X,
+            across: 0.5,
+        };
+        let step = 0.0254 * 1.37; // off the facet grid, so the ridge falls between samples
+        let samples: Vec<(f64, f64)> = (0..=70)
+            .map(|k| {
+                let t = k as f64 * step;
+                (t, d.drop_at(t, 0.5))
+            })
+            .collect();
+        let worst = |poly: &[(f64, f64)]| {
+            poly.windows(2)
+                .map(|w| sampled_rise(&d, line, w[0], w[1], 400))
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        assert!(worst(&samples) > 1e-3, "plain chords cut under the ridge");
+        let followed = d.follow(line, &samples);
+        assert!(followed.len() > samples.len());
+        assert!(
+            worst(&followed) <= INSERT_MM + 1e-12,
+            "{}",
+            worst(&followed)
+        );
+    }
+}

@@ -13,9 +13,10 @@
 //! concave in (x, c) (h is linear, f∘|·| convex) over a convex set, and maximising out x
 //! keeps concavity. Z = max_F G_F, and along a step G_F − chord is a concave function of
 //! one variable, so each facet's largest rise is found by golden-section search to
-//! ~10⁻¹⁰ of the step. Two cheap tests skip most facets: a facet whose highest corner,
-//! lowered by the profile at its distance from the step, cannot reach the lower end of the
-//! chord; and a facet touched in its interior at both ends, where G_F is linear.
+//! ~10⁻⁷ of the step. Cheap tests skip most facets: a facet whose highest corner, lowered
+//! by the profile at its distance from the step, cannot reach the lower end of the chord;
+//! a facet touched in its interior at both ends, where G_F is linear; and, during the
+//! search, as soon as concavity bounds the rise below [`INSERT_MM`].
 
 use super::dropcutter::Dropper;
 use super::Axis;
@@ -23,8 +24,8 @@ use super::Axis;
 /// A step whose chord lies more than this below the drop surface gets a vertex on it.
 pub const INSERT_MM: f64 = 0.05e-3;
 
-/// Golden-section iterations: the bracket shrinks to 0.618⁴⁸ ≈ 10⁻¹⁰ of the step.
-const GOLDEN_ITERATIONS: usize = 48;
+/// Golden-section iterations at most: the bracket shrinks to 0.618³² ≈ 2·10⁻⁷ of the step.
+const GOLDEN_ITERATIONS: usize = 32;
 
 /// Deepest vertex insertion per raster step (each level at least halves nothing in
 /// particular, but in practice one or two levels close every ridge).
@@ -49,8 +50,9 @@ impl Line {
 
 impl Dropper {
     /// The largest rise of the drop surface above the chord from (a, za) to (b, zb) on
-    /// `line` (design frame), and the along coordinate where it is. When the chord never
-    /// passes under the surface the value is ≤ 0 (and only bounds the rise from above).
+    /// `line` (design frame), and the along coordinate where it is. Exact whenever the rise
+    /// exceeds [`INSERT_MM`]; otherwise only a value ≤ [`INSERT_MM`] (facets proven to
+    /// stay that close to the chord are not searched).
     pub(crate) fn chord_rise(&self, line: Line, a: f64, za: f64, b: f64, zb: f64) -> (f64, f64) {
         let (lo, hi) = (a.min(b), a.max(b));
         let len = b - a;
@@ -109,7 +111,7 @@ impl Dropper {
                     let (x, y) = line.xy(t);
                     self.touch(fd, x - ox, y - oy, f64::NEG_INFINITY) - chord(t)
                 };
-                let found = golden_max(rise, t0, t1);
+                let found = golden_max(rise, t0, t1, INSERT_MM);
                 if found.0 > best.0 {
                     best = found;
                 }
@@ -154,33 +156,32 @@ impl Dropper {
     }
 }
 
-/// Maximum of a concave function on [lo, hi] (and where), by golden-section search,
-/// with both ends as candidates.
-fn golden_max(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
-    let mut best = (f(lo), lo);
-    let end = f(hi);
-    if end > best.0 {
-        best = (end, hi);
-    }
+/// Maximum of a concave function on [lo, hi] (and where), by golden-section search, with
+/// both ends as candidates. Stops early, returning a value ≤ `enough`, once concavity
+/// proves the maximum is no more than `enough`.
+fn golden_max(f: impl Fn(f64) -> f64, lo: f64, hi: f64, enough: f64) -> (f64, f64) {
+    let (flo, fhi) = (f(lo), f(hi));
+    let mut best = if fhi > flo { (fhi, hi) } else { (flo, lo) };
     if hi - lo <= 0.0 {
         return best;
     }
     const G: f64 = 0.618_033_988_749_894_8;
-    let (mut a, mut b) = (lo, hi);
+    let (mut a, mut b, mut fa, mut fb) = (lo, hi, flo, fhi);
     let mut x1 = b - G * (b - a);
     let mut x2 = a + G * (b - a);
     let (mut f1, mut f2) = (f(x1), f(x2));
     for _ in 0..GOLDEN_ITERATIONS {
+        if concave_bound([(a, fa), (x1, f1), (x2, f2), (b, fb)]) <= enough {
+            break;
+        }
         if f1 < f2 {
-            a = x1;
-            x1 = x2;
-            f1 = f2;
+            (a, fa) = (x1, f1);
+            (x1, f1) = (x2, f2);
             x2 = a + G * (b - a);
             f2 = f(x2);
         } else {
-            b = x2;
-            x2 = x1;
-            f2 = f1;
+            (b, fb) = (x2, f2);
+            (x2, f2) = (x1, f1);
             x1 = b - G * (b - a);
             f1 = f(x1);
         }
@@ -191,6 +192,46 @@ fn golden_max(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
         }
     }
     best
+}
+
+/// Upper bound on a concave function over [a, b] from its values at a < x1 < x2 < b: on
+/// each piece it lies below the extensions of the secants of its neighbours.
+fn concave_bound(p: [(f64, f64); 4]) -> f64 {
+    let [(a, fa), (x1, f1), (x2, f2), (b, fb)] = p;
+    if !(f1.is_finite() && f2.is_finite()) {
+        return f64::INFINITY;
+    }
+    let mid = (f2 - f1) / (x2 - x1);
+    // [a, x1] and [x2, b]: below the secant through x1, x2.
+    let outer = (f1 + mid * (a - x1))
+        .max(f1)
+        .max(f2 + mid * (b - x2))
+        .max(f2);
+    // [x1, x2]: below the secant through a, x1 and the one through x2, b (an end that is
+    // out of reach, −∞, gives no bound on its side).
+    let left = |t: f64| {
+        if fa.is_finite() && x1 > a {
+            f1 + (f1 - fa) / (x1 - a) * (t - x1)
+        } else {
+            f64::INFINITY
+        }
+    };
+    let right = |t: f64| {
+        if fb.is_finite() && b > x2 {
+            f2 + (fb - f2) / (b - x2) * (t - x2)
+        } else {
+            f64::INFINITY
+        }
+    };
+    let (l1, l2, r1, r2) = (left(x1), left(x2), right(x1), right(x2));
+    let inner = if (l1 - r1) * (l2 - r2) < 0.0 {
+        // The two lines cross inside: the bound is their crossing.
+        let u = (l1 - r1) / ((l1 - r1) - (l2 - r2));
+        l1 + u * (l2 - l1)
+    } else {
+        l1.min(r1).max(l2.min(r2))
+    };
+    outer.max(inner)
 }
 
 #[cfg(test)]
@@ -215,6 +256,7 @@ mod tests {
     #[test]
     fn chord_rise_is_the_maximum_over_the_step() {
         let mut rng = Pcg64::seed_from_u64(77);
+        let mut checked = 0;
         for case in 0..60 {
             let field = random_field(&mut rng, 3, 3, 1.0, if case % 2 == 0 { 0.5 } else { 1.5 });
             let tool = random_tool(&mut rng, case % 3);
@@ -234,21 +276,56 @@ mod tests {
                 let (a, b) = ((t0, z(t0)), (t1, z(t1)));
                 let (rise, at) = d.chord_rise(line, a.0, a.1, b.0, b.1);
                 let sampled = sampled_rise(&d, line, a, b, 4000);
+                if sampled <= INSERT_MM {
+                    // Only the claim that it needs no vertex.
+                    assert!(rise <= INSERT_MM || rise >= sampled - 1e-12);
+                    continue;
+                }
+                checked += 1;
                 assert!(
-                    rise.max(0.0) >= sampled - 1e-12,
+                    rise >= sampled - 1e-12,
                     "case {case}: rise {rise} below a sampled {sampled}"
                 );
                 // The reported place really rises that much.
-                let chord_at =
-                    a.1 + (b.1 - a.1) * if t1 != t0 { (at - t0) / (t1 - t0) } else { 0.0 };
-                assert!((z(at) - chord_at - rise).abs() < 1e-9 || rise <= 0.0);
+                let u = if t1 != t0 { (at - t0) / (t1 - t0) } else { 0.0 };
+                assert!((z(at) - (a.1 + (b.1 - a.1) * u) - rise).abs() < 1e-9);
                 // And no more than sampling finds between samples 1/4000 of a step apart
                 // (the surface rises at most its slope times half that spacing).
                 assert!(
-                    rise.max(0.0) - sampled.max(0.0) < 5.0 * (t1 - t0).abs() / 4000.0 + 1e-9,
+                    rise - sampled < 5.0 * (t1 - t0).abs() / 4000.0 + 1e-9,
                     "case {case}: rise {rise}, sampled {sampled}"
                 );
             }
+        }
+        assert!(checked > 100, "only {checked} steps rose above their chord");
+    }
+
+    #[test]
+    fn concave_bound_is_a_bound() {
+        let mut rng = Pcg64::seed_from_u64(5);
+        for _ in 0..2000 {
+            // A random concave piecewise-linear function: min of lines.
+            let lines: Vec<(f64, f64)> = (0..4)
+                .map(|_| (rng.gen_range(-3.0..3.0), rng.gen_range(-1.0..1.0)))
+                .collect();
+            let f = |t: f64| {
+                lines
+                    .iter()
+                    .map(|(m, c)| m * t + c)
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let mut xs: Vec<f64> = (0..4).map(|_| rng.gen_range(0.0..1.0)).collect();
+            xs.sort_by(f64::total_cmp);
+            let bound = concave_bound([
+                (xs[0], f(xs[0])),
+                (xs[1], f(xs[1])),
+                (xs[2], f(xs[2])),
+                (xs[3], f(xs[3])),
+            ]);
+            let max = (0..=1000)
+                .map(|k| f(xs[0] + (xs[3] - xs[0]) * k as f64 / 1000.0))
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(bound >= max - 1e-9, "{bound} < {max}");
         }
     }
 

@@ -87,6 +87,7 @@ pub fn paper_gcode_params() -> GcodeParams {
         coolant: true,
         safe_z_mm: 2.0,
         tolerance_mm: 0.0005,
+        exact_stop: false,
         header: Header {
             project: "bench".into(),
             tile: "spiral-like".into(),

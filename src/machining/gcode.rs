@@ -18,6 +18,7 @@
 
 use super::cutter::{Cutter, Prof};
 use super::dropcutter::Dropper;
+use super::toolpath::BELOW_MM;
 use super::{
     check_safety, Axis, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError, PassKind,
     Toolpath,
@@ -305,15 +306,11 @@ fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
         GcodeUnits::Inch => "G20",
     })?;
     e.line("G17 G90 G94")?;
-    match gp.dialect {
-        Dialect::Linuxcnc => {
-            // Never "P0": at least one unit of the program's resolution.
-            let res_mm = 10f64.powi(-(e.decimals as i32)) / e.scale;
-            let p = e.num(gp.tolerance_mm.max(res_mm));
-            e.line(&format!("G64 P{p}"))?
-        }
-        Dialect::Mach3 => e.line("G64")?,
-        Dialect::Grbl => {}
+    match (gp.exact_stop, gp.dialect) {
+        (true, _) => e.line("G61")?,
+        (false, Dialect::Linuxcnc) => e.line(&format!("G64 P{}", blend_p(e, gp)))?,
+        (false, Dialect::Mach3) => e.line("G64")?,
+        (false, Dialect::Grbl) => {}
     }
     e.mv(0, [None, None, Some(gp.safe_z_mm)], None)?;
     e.line(&format!("M3 S{}", fmt_fixed(gp.spindle_rpm, 0)))?;
@@ -323,6 +320,41 @@ fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
         e.line("M8")?;
     }
     Ok(())
+}
+
+/// LinuxCNC's blending tolerance in program units: the merge tolerance, never "P0" (at
+/// least one unit of the program's resolution).
+fn blend_p(e: &Emitter, gp: &GcodeParams) -> String {
+    let res_mm = 10f64.powi(-(e.decimals as i32)) / e.scale;
+    e.num(gp.tolerance_mm.max(res_mm))
+}
+
+/// What the controller does at the corners between moves, and what bounds it (a blended
+/// corner is cut inside the programmed one, so it can gouge as far as the blending goes).
+fn blending_lines(e: &Emitter, gp: &GcodeParams, units: &str) -> Vec<String> {
+    if gp.exact_stop {
+        return vec![match gp.dialect {
+            Dialect::Linuxcnc => "blending: none, G61 exact path (machine.exact_stop)".to_string(),
+            Dialect::Grbl => "blending: none, G61 exact path (machine.exact_stop)".to_string(),
+            Dialect::Mach3 => "blending: none, G61 exact stop (machine.exact_stop)".to_string(),
+        }];
+    }
+    let tol = blend_p(e, gp);
+    match gp.dialect {
+        Dialect::Linuxcnc => vec![
+            format!("blending: G64 P{tol}: LinuxCNC keeps the path within {tol} {units}"),
+            "of the moves (naive-CAM merging too: Q defaults to P)".to_string(),
+        ],
+        Dialect::Grbl => vec![
+            "blending: none: GRBL follows the moves exactly; its junction".to_string(),
+            "deviation $11 only sets how fast it may pass a corner".to_string(),
+        ],
+        Dialect::Mach3 => vec![
+            "blending: Mach3 constant velocity (G64, takes no P): corners are".to_string(),
+            format!("rounded within General Config's CV Dist Tolerance: set it <= {tol}"),
+            format!("{units}, or set machine.exact_stop = true for G61"),
+        ],
+    }
 }
 
 fn postamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
@@ -399,7 +431,12 @@ fn header_lines(
             f4(gp.safe_z_mm)
         ),
         format!("steep facets left with material: {}", tp.steep_facets.len()),
+        format!(
+            "moves: at most {} um under the drop-cutter surface, plus X/Y rounding",
+            fmt_fixed(BELOW_MM * 1e3, 2)
+        ),
     ];
+    h.extend(blending_lines(&new_emitter(&mut Null, gp), gp, units));
     for (k, pass) in tp.passes.iter().enumerate() {
         let axis = match pass.axis {
             Axis::X => "x",
@@ -541,6 +578,7 @@ mod tests {
             coolant: true,
             safe_z_mm: 2.0,
             tolerance_mm: 0.0005,
+            exact_stop: false,
             header: Header {
                 project: "test (with parens) ünïcode".into(),
                 tile: "t1".into(),
@@ -586,15 +624,16 @@ mod tests {
         assert!(text.contains("est "));
         let allowed_codes: &[&str] = match gp.dialect {
             Dialect::Grbl => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G90", "G94", "M2", "M3", "M5", "M8", "M9",
-            ],
-            Dialect::Linuxcnc => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G64", "G90", "G94", "M2", "M3", "M5", "M8",
+                "G0", "G1", "G4", "G17", "G20", "G21", "G61", "G90", "G94", "M2", "M3", "M5", "M8",
                 "M9",
             ],
+            Dialect::Linuxcnc => &[
+                "G0", "G1", "G4", "G17", "G20", "G21", "G61", "G64", "G90", "G94", "M2", "M3",
+                "M5", "M8", "M9",
+            ],
             Dialect::Mach3 => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G64", "G90", "G94", "M30", "M3", "M5",
-                "M8", "M9",
+                "G0", "G1", "G4", "G17", "G20", "G21", "G61", "G64", "G90", "G94", "M30", "M3",
+                "M5", "M8", "M9",
             ],
         };
         let (scale, dec) = match gp.units {
@@ -662,24 +701,54 @@ mod tests {
         let (field, tool, tp) = setup(Direction::ZigZag);
         for dialect in [Dialect::Linuxcnc, Dialect::Grbl, Dialect::Mach3] {
             for units in [GcodeUnits::Mm, GcodeUnits::Inch] {
-                let gp = params(dialect, units);
-                let mut out = Vec::new();
-                let stats = write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
-                let text = String::from_utf8(out).unwrap();
-                check_program(&text, &gp, limits().floor_mm, &stats);
-                assert_eq!(stats.lines_per_pass.len(), 2);
-                assert!(stats.minutes_total > stats.minutes_per_pass.iter().sum::<f64>());
-                assert!(text.contains(match units {
-                    GcodeUnits::Mm => "G21",
-                    GcodeUnits::Inch => "G20",
-                }));
+                for exact_stop in [false, true] {
+                    let mut gp = params(dialect, units);
+                    gp.exact_stop = exact_stop;
+                    let mut out = Vec::new();
+                    let stats = write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
+                    let text = String::from_utf8(out).unwrap();
+                    check_program(&text, &gp, limits().floor_mm, &stats);
+                    assert_eq!(stats.lines_per_pass.len(), 2);
+                    assert!(stats.minutes_total > stats.minutes_per_pass.iter().sum::<f64>());
+                    assert!(text.contains(match units {
+                        GcodeUnits::Mm => "G21",
+                        GcodeUnits::Inch => "G20",
+                    }));
+                    // Blending: G61 when asked; otherwise LinuxCNC bounds it by P, Mach3's CV
+                    // mode takes no P, GRBL has none; the header says which and what bounds it.
+                    let codes: Vec<&str> = text.lines().filter(|l| !l.starts_with('(')).collect();
+                    let p = match units {
+                        GcodeUnits::Mm => "G64 P0.0005",
+                        GcodeUnits::Inch => "G64 P0.00002",
+                    };
+                    match (exact_stop, dialect) {
+                        (true, _) => {
+                            assert!(codes.contains(&"G61") && !text.contains("G64"));
+                            assert!(text.contains("(blending: none, G61 exact"));
+                        }
+                        (false, Dialect::Linuxcnc) => {
+                            assert!(codes.contains(&p), "{p}");
+                            assert!(text.contains("(blending: G64 P"));
+                        }
+                        (false, Dialect::Mach3) => {
+                            assert!(codes.contains(&"G64"));
+                            assert!(text.contains("CV Dist Tolerance: set it <= "));
+                        }
+                        (false, Dialect::Grbl) => {
+                            assert!(!codes.iter().any(|l| l.starts_with("G6")));
+                            assert!(text.contains("junction"));
+                            assert!(text.contains("deviation $11 only sets"));
+                        }
+                    }
+                    assert!(text.contains("(moves: at most 0.25 um under the drop-cutter"));
+                }
             }
         }
     }
 
     /// Replays a program's moves (mm programs) and checks that no feed move passes below
-    /// the drop-cutter surface (sampled densely), i.e. links and reduction cannot gouge
-    /// beyond the reduction tolerance.
+    /// the drop-cutter surface anywhere along it (ten points per machine step): links,
+    /// the vertices between raster positions and the reduction hold it.
     #[test]
     fn replayed_moves_never_gouge() {
         for direction in [Direction::ZigZag, Direction::OneWay] {
@@ -733,9 +802,11 @@ mod tests {
                             Axis::X => (0, 1),
                             Axis::Y => (1, 0),
                         };
-                        let da = p.step_along_mm;
-                        for k in 0..=40 {
-                            let u = k as f64 / 40.0;
+                        // Ten points per machine step along the move, at least.
+                        let len = (new[0] - pos[0]).hypot(new[1] - pos[1]);
+                        let n = ((len / p.step_along_mm * 10.0).ceil() as usize).max(4);
+                        for k in 0..=n {
+                            let u = k as f64 / n as f64;
                             let q: Vec<f64> =
                                 (0..3).map(|i| pos[i] + u * (new[i] - pos[i])).collect();
                             if new[across] != pos[across] || new[along] == pos[along] {
@@ -754,20 +825,12 @@ mod tests {
                                     "link gouge at {q:?}: {l}"
                                 );
                             } else {
-                                // Cutting moves: within tolerance of the full-resolution
-                                // path (straight between drop-cutter positions).
-                                let t = q[along] / da;
-                                let (i0, f) = (t.floor(), t - t.floor());
-                                let at = |a: f64| {
-                                    let mut c = [q[0], q[1]];
-                                    c[along] = a * da;
-                                    drop(c[0], c[1])
-                                };
-                                let reference = (1.0 - f) * at(i0) + f * at(i0 + 1.0);
+                                // Cutting moves: anywhere along them, at most BELOW_MM
+                                // under the exact drop surface (and the X/Y rounding).
                                 assert!(
-                                    q[2] >= reference - gp.tolerance_mm - xy_round,
-                                    "{:.6} below the full path at {q:?}: {l}",
-                                    reference - q[2]
+                                    q[2] >= drop(q[0], q[1]) - BELOW_MM - xy_round,
+                                    "{:.6} below the drop surface at {q:?}: {l}",
+                                    drop(q[0], q[1]) - q[2]
                                 );
                             }
                         }

@@ -14,12 +14,29 @@ use super::{grid_spacing, invalid, Axis, MachiningError, Pass, Toolpath};
 use crate::types::{HeightRaster, Tool};
 use rayon::prelude::*;
 
+/// Width of the along-line buckets whose lowest z lets a far line be skipped.
+const BUCKET_MM: f64 = 0.1;
+
 /// One scan line as the machine moves along it: vertices (along coordinate, tip z) in
-/// increasing along order, and its lowest z.
+/// increasing along order, and the lowest z of the moves over each bucket of along
+/// coordinate [k·BUCKET_MM, (k+1)·BUCKET_MM].
 struct SweptLine {
     across: f64,
     pts: Vec<(f64, f64)>,
-    zmin: f64,
+    buckets: Vec<f64>,
+}
+
+impl SweptLine {
+    /// Lowest z of the moves over along coordinates [lo, hi].
+    fn low_over(&self, lo: f64, hi: f64) -> f64 {
+        let n = self.buckets.len() as isize;
+        let b0 = ((lo / BUCKET_MM).floor() as isize).clamp(0, n - 1) as usize;
+        let b1 = ((hi / BUCKET_MM).floor() as isize).clamp(0, n - 1) as usize;
+        self.buckets[b0..=b1]
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min)
+    }
 }
 
 /// A pass's lines, sorted by their across coordinate.
@@ -43,11 +60,25 @@ fn swept_pass(pass: &Pass) -> Option<SweptPass> {
             if pts.len() > 1 && pts[0].0 > pts[pts.len() - 1].0 {
                 pts.reverse();
             }
-            let zmin = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+            let end = pts.last().map_or(0.0, |p| p.0).max(0.0);
+            let mut buckets = vec![f64::INFINITY; (end / BUCKET_MM) as usize + 1];
+            let bucket = |t: f64| ((t.max(0.0) / BUCKET_MM) as usize).min(buckets.len() - 1);
+            let spans: Vec<(usize, usize, f64)> = if pts.len() == 1 {
+                vec![(bucket(pts[0].0), bucket(pts[0].0), pts[0].1)]
+            } else {
+                pts.windows(2)
+                    .map(|w| (bucket(w[0].0), bucket(w[1].0), w[0].1.min(w[1].1)))
+                    .collect()
+            };
+            for (b0, b1, z) in spans {
+                for b in &mut buckets[b0..=b1] {
+                    *b = b.min(z);
+                }
+            }
             SweptLine {
                 across: l[0][k_across],
                 pts,
-                zmin,
+                buckets,
             }
         })
         .collect();
@@ -55,7 +86,11 @@ fn swept_pass(pass: &Pass) -> Option<SweptPass> {
         return None;
     }
     lines.sort_by(|a, b| a.across.total_cmp(&b.across));
-    let zmin = lines.iter().map(|l| l.zmin).fold(f64::INFINITY, f64::min);
+    let zmin = lines
+        .iter()
+        .flat_map(|l| l.buckets.iter())
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
     Some(SweptPass {
         axis: pass.axis,
         lines,
@@ -125,10 +160,13 @@ fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 
             hi += 1;
             (&g.lines[hi - 1], dh)
         };
-        if line.zmin + c.f(e) >= best || e > c.reach {
+        if e > c.reach {
             continue;
         }
         let w = (rs * rs - e * e).max(0.0).sqrt();
+        if line.low_over(ta - w, ta + w) + c.f(e) >= best {
+            continue;
+        }
         let pts = &line.pts;
         if pts.len() == 1 {
             best = best.min(segment_low(c, e, ta, pts[0], pts[0]));
@@ -142,7 +180,7 @@ fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 
                 break;
             }
             let gap = (a.0 - ta).max(ta - b.0).max(0.0);
-            if a.1.min(b.1) + c.f(gap.hypot(e)) >= best {
+            if a.1.min(b.1) + c.f((gap * gap + e * e).sqrt()) >= best {
                 continue;
             }
             best = best.min(segment_low(c, e, ta, a, b));

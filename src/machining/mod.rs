@@ -169,8 +169,11 @@ pub struct GcodeParams {
     pub coolant: bool,
     /// Retract height above Z = 0.
     pub safe_z_mm: f64,
-    /// Collinear-merge tolerance (used when the toolpath is not reduced yet).
+    /// Collinear-merge tolerance (used when the toolpath is not reduced yet), and the path
+    /// blending tolerance LinuxCNC is given (`G64 P`).
     pub tolerance_mm: f64,
+    /// Write `G61` (no corner blending) instead of the dialect's blending mode.
+    pub exact_stop: bool,
     pub header: Header,
 }
 

@@ -353,10 +353,16 @@ pub struct MachineSection {
     pub direction: DirectionDef,
     #[serde(default)]
     pub milling: MillingDef,
-    /// Collinear moves are merged while every dropped point stays within this distance.
+    /// Collinear moves are merged while every dropped point stays at most this far below
+    /// the merged move (material left; a move never passes more than 0.25 µm under the
+    /// drop-cutter surface). Also LinuxCNC's blending tolerance, `G64 P`.
     #[serde(default = "d_tolerance")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub tolerance: f64,
+    /// Stop blending corners: the program says `G61` instead of the dialect's blending
+    /// mode (LinuxCNC `G64 P<tolerance>`, Mach3's constant velocity `G64`).
+    #[serde(default)]
+    pub exact_stop: bool,
     /// The tool: a name in `[tools]`, or an inline table.
     pub tool: ToolRef,
     /// Optional z-level roughing before the finishing passes, for deep tiles.

@@ -136,7 +136,7 @@ inputs! {
 
 impl Stage for DropCutterStage {
     const NAME: &'static str = "dropcutter";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = DropCutterParams;
     type Inputs<'a> = DropCutterIn<'a>;
@@ -192,6 +192,8 @@ pub struct ToolpathParams {
     #[serde(flatten)]
     pub tolerance: Sourced<f64>,
     #[serde(flatten)]
+    pub exact_stop: Sourced<bool>,
+    #[serde(flatten)]
     pub tool: Sourced<ToolDef>,
     /// Project and tile names and glint's version go into the program's header.
     #[serde(flatten)]
@@ -220,6 +222,7 @@ impl FromTile for ToolpathParams {
             stock: cx.machine_key("stock", |m| &m.stock),
             floor: cx.machine_key("floor", |m| &m.floor),
             tolerance: cx.machine_key("tolerance", |m| &m.tolerance),
+            exact_stop: cx.machine_key("exact_stop", |m| &m.exact_stop),
             tool: cx.tool(),
             project_name: cx.project_name(),
             tile_name: cx.tile_name(),
@@ -243,6 +246,7 @@ impl ToolpathParams {
             coolant: *self.coolant,
             safe_z_mm: *self.safe_z * mm,
             tolerance_mm: *self.tolerance * mm,
+            exact_stop: *self.exact_stop,
             header: machining::Header {
                 project: self.project_name.value.clone(),
                 tile: self.tile_name.value.clone(),
@@ -272,7 +276,7 @@ inputs! {
 
 impl Stage for ToolpathStage {
     const NAME: &'static str = "toolpath";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     type Params = ToolpathParams;
     type Inputs<'a> = ToolpathIn<'a>;
     type Output = GcodeOut;
@@ -334,7 +338,7 @@ inputs! {
 
 impl Stage for MilledStage {
     const NAME: &'static str = "milled";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = MilledParams;
     type Inputs<'a> = MilledIn<'a>;

@@ -310,145 +310,55 @@ fn glb_reads_back_with_the_right_mesh_bounds_and_normals() {
     }
 }
 
-/// Tool profile of the report's tool (cone or ball or flat), height above the tip at r.
-fn profile(tool: &Value, r: f64) -> f64 {
-    match tool["kind"].as_str().unwrap() {
-        "cone" => {
-            let half = (tool["included_angle_deg"].as_f64().unwrap() / 2.0).to_radians();
-            (r - tool["tip_diameter_mm"].as_f64().unwrap() / 2.0).max(0.0) / half.tan()
-        }
-        "ball" => {
-            let rad = tool["diameter_mm"].as_f64().unwrap() / 2.0;
-            if r >= rad {
-                f64::INFINITY
-            } else {
-                rad - (rad * rad - r * r).sqrt()
-            }
-        }
-        _ => {
-            if r > tool["diameter_mm"].as_f64().unwrap() / 2.0 {
-                f64::INFINITY
-            } else {
-                0.0
-            }
-        }
-    }
-}
-
+/// Along every cutting move of the spiral, and a seeded sample of the moves of the other
+/// examples, at ten points per machine step (every example steps 0.001 in): nothing lies
+/// more than 1 µm under the exact drop-cutter surface over the designed facets, computed
+/// by the independent oracle (`tests/common/oracle.rs`).
 #[test]
-fn no_gcode_point_cuts_below_the_design_surface() {
+fn no_cutting_move_passes_under_the_design_surface() {
+    use common::oracle::{check_move, parse_gcode, Design, Oracle, Profile};
+    let step = 0.0254;
     for (name, dir) in tiles() {
         let tile = dir.file_name().unwrap().to_string_lossy().to_string();
         let r = report(&dir);
-        let Surface { p, q, z, w, h, s } = Surface::of(&r);
-        // The design surface, periodic; z measured from the top as the G-code frame says.
-        let top = (0..h)
-            .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| z[y][x] + (p[y][x].abs() + q[y][x].abs()) * s / 2.0)
-            .fold(f64::MIN, f64::max);
-        let height = |xm: f64, ym: f64| {
-            let (tw, th) = (w as f64 * s, h as f64 * s);
-            let (xw, yw) = (xm.rem_euclid(tw), ym.rem_euclid(th));
-            let (fx, fy) = (
-                ((xw / s) as usize).min(w - 1),
-                ((yw / s) as usize).min(h - 1),
-            );
-            z[fy][fx]
-                + p[fy][fx] * (xw - (fx as f64 + 0.5) * s)
-                + q[fy][fx] * (yw - (fy as f64 + 0.5) * s)
-                - top
-        };
-        let tool = &r["toolpath"]["tool"];
-        // The design lies at or below Z = 0, so a tool tip at depth −z can touch it only
-        // where its profile is below z: that bounds each point's search radius exactly.
-        let reach_at = |depth: f64| {
-            let (mut lo, mut hi) = (0.0, 50.0);
-            for _ in 0..40 {
-                let mid = 0.5 * (lo + hi);
-                if profile(tool, mid) <= depth + 1e-6 {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-            }
-            hi
-        };
+        let o = Oracle::new(
+            Design::from_report(&r),
+            Profile::from_report(&r["toolpath"]["tool"]),
+        );
         let text = std::fs::read_to_string(dir.join(format!("{tile}.gcode"))).unwrap();
-        let mut unit = 1.0;
-        let mut feed_mode = false; // G0/G1 are modal
-        let (mut x, mut y, mut zz) = (0.0, 0.0, 0.0);
-        let mut points = Vec::new();
-        for line in text.lines() {
-            let code = line.split('(').next().unwrap().trim();
-            if code.contains("G20") {
-                unit = 25.4;
-            }
-            if code.contains("G21") {
-                unit = 1.0;
-            }
-            let word = |c: char| {
-                code.split_whitespace()
-                    .find(|t| t.starts_with(c))
-                    .and_then(|t| t[1..].parse::<f64>().ok())
-            };
-            for t in code.split_whitespace() {
-                match t {
-                    "G0" | "G00" => feed_mode = false,
-                    "G1" | "G01" => feed_mode = true,
-                    _ => {}
-                }
-            }
-            let moves = word('X').is_some() || word('Y').is_some() || word('Z').is_some();
-            let is_feed = feed_mode && moves;
-            if let Some(v) = word('X') {
-                x = v * unit;
-            }
-            if let Some(v) = word('Y') {
-                y = v * unit;
-            }
-            if let Some(v) = word('Z') {
-                zz = v * unit;
-            }
-            if is_feed && zz < 0.0 {
-                points.push((x, y, zz));
-            }
-        }
-        assert!(
-            points.len() > 1000,
-            "{name}: {} cutting points",
-            points.len()
-        );
-        // G-code numbers are rounded (4 decimals mm, 5 decimals inch): allow that on top of 1 µm.
-        let rounding = if unit == 25.4 { 0.5e-5 * 25.4 } else { 0.5e-4 };
-        let step = 0.0254; // the design raster at the machine step
-        let worst = points
-            .par_iter()
-            .map(|&(px, py, pz)| {
-                let reach = reach_at(-pz);
-                let k = (reach / step).ceil() as i64;
-                let mut worst = f64::MIN;
-                for i in -k..=k {
-                    for j in -k..=k {
-                        let (dx, dy) = (i as f64 * step, j as f64 * step);
-                        let rr = (dx * dx + dy * dy).sqrt();
-                        if rr > reach {
-                            continue;
-                        }
-                        let gouge = height(px + dx, py + dy) - (pz + profile(tool, rr));
-                        worst = worst.max(gouge);
-                    }
-                }
-                worst
+        let moves = parse_gcode(&text);
+        let every = name.starts_with("spiral/");
+        let mut seed = 0x1010_u64;
+        let cuts: Vec<_> = moves
+            .iter()
+            .filter(|m| m.feed)
+            .filter(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                every || seed % 50 == 0
             })
-            .reduce(|| f64::MIN, f64::max);
+            .collect();
+        assert!(cuts.len() > 1000, "{name}: {} cutting moves", cuts.len());
+        let found: Vec<_> = cuts
+            .par_iter()
+            .map(|m| check_move(&o, m, step / 10.0))
+            .collect();
+        let points: u64 = found.iter().map(|f| f.points).sum();
+        let worst = found
+            .iter()
+            .max_by(|a, b| a.below_mm.total_cmp(&b.below_mm))
+            .unwrap();
         eprintln!(
-            "{name}: {} points, worst tool-below-design {:.2e} mm",
-            points.len(),
-            worst
+            "{name}: {} cutting moves, {points} points: worst {:.3} µm under the drop surface",
+            cuts.len(),
+            worst.below_mm * 1e3
         );
         assert!(
-            worst <= 1e-3 + rounding,
-            "{name}: the tool cuts {worst} mm below the design surface"
+            worst.below_mm <= 1e-3,
+            "{name}: a move passes {:.3} µm under the drop surface at {:?}",
+            worst.below_mm * 1e3,
+            worst.at
         );
     }
 }

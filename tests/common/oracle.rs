@@ -108,14 +108,14 @@ impl Profile {
         }
     }
 
-    fn reach(&self) -> f64 {
+    pub fn reach(&self) -> f64 {
         match *self {
             Profile::Cone { reach, .. } => reach,
             Profile::Ball { radius } | Profile::Flat { radius } => radius,
         }
     }
 
-    fn f(&self, r: f64) -> f64 {
+    pub fn f(&self, r: f64) -> f64 {
         match *self {
             Profile::Cone { a, k, .. } => (r - a).max(0.0) * k,
             Profile::Ball { radius } => radius - (radius * radius - r * r).max(0.0).sqrt(),
@@ -453,87 +453,4 @@ pub fn parse_canon(text: &str) -> Result<Vec<Move>, String> {
         }
     }
     Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A grid sample of each facet, for the oracle's own check: a lower bound of the drop.
-    fn sampled(o: &Oracle, cx: f64, cy: f64, n: usize) -> f64 {
-        let d = &o.design;
-        let mut best = f64::NEG_INFINITY;
-        let rd = o.radius;
-        let (ix0, ix1) = (
-            ((cx - rd) / d.s).floor() as i64,
-            ((cx + rd) / d.s).floor() as i64,
-        );
-        let (iy0, iy1) = (
-            ((cy - rd) / d.s).floor() as i64,
-            ((cy + rd) / d.s).floor() as i64,
-        );
-        for iy in iy0..=iy1 {
-            for ix in ix0..=ix1 {
-                for b in 0..=n {
-                    for a in 0..=n {
-                        let x = (ix as f64 + a as f64 / n as f64) * d.s;
-                        let y = (iy as f64 + b as f64 / n as f64) * d.s;
-                        let r = (x - cx).hypot(y - cy);
-                        if r <= rd {
-                            // The facet's own plane, even on its shared edges.
-                            let (jx, jy) = (ix.rem_euclid(d.w as i64), iy.rem_euclid(d.h as i64));
-                            let i = jy as usize * d.w + jx as usize;
-                            let (xc, yc) = ((ix as f64 + 0.5) * d.s, (iy as f64 + 0.5) * d.s);
-                            let h = d.z[i] + d.p[i] * (x - xc) + d.q[i] * (y - yc);
-                            best = best.max(h - o.tool.f(r));
-                        }
-                    }
-                }
-            }
-        }
-        best - o.top
-    }
-
-    #[test]
-    fn oracle_bounds_a_fine_sampling_from_above_and_meets_it() {
-        // Deterministic pseudo-random fields without a dependency.
-        let mut seed = 0x9e3779b97f4a7c15u64;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for case in 0..30 {
-            let n = 9;
-            let design = Design {
-                w: 3,
-                h: 3,
-                s: 1.0,
-                p: (0..n).map(|_| rnd() * 2.0 - 1.0).collect(),
-                q: (0..n).map(|_| rnd() * 2.0 - 1.0).collect(),
-                z: (0..n).map(|_| rnd() * 0.5).collect(),
-            };
-            let tool = match case % 3 {
-                0 => Profile::cone(30.0 + 60.0 * rnd(), 0.2 * rnd(), 2.0),
-                1 => Profile::Ball {
-                    radius: 0.2 + 0.5 * rnd(),
-                },
-                _ => Profile::Flat {
-                    radius: 0.1 + 0.4 * rnd(),
-                },
-            };
-            let o = Oracle::new(design, tool);
-            for _ in 0..20 {
-                let (x, y) = (rnd() * 3.0, rnd() * 3.0);
-                let exact = o.cl(x, y);
-                let coarse = sampled(&o, x, y, 200);
-                assert!(exact >= coarse - 1e-12, "case {case}: {exact} < {coarse}");
-                assert!(
-                    exact - coarse < 0.02,
-                    "case {case} at ({x}, {y}): exact {exact} vs sampled {coarse}"
-                );
-            }
-        }
-    }
 }

@@ -334,17 +334,11 @@ fn modules_import_each_other_without_cycles() {
 
 /// Cycles in files that another issue owns and is rewriting: (folder, from, to, why). Each
 /// entry must still be a cycle (the test fails once it is fixed, so the list only shrinks).
-const PENDING_CYCLES: &[(&str, &str, &str, &str)] = &[(
-    "machining",
-    "toolpath",
-    "dropcutter",
-    "issue 10: the Toolpath type lives beside the drop-cutter, which calls reduce_line",
-)];
+const PENDING_CYCLES: &[(&str, &str, &str, &str)] = &[];
 
 /// Files over the limit that another issue owns and is splitting. Each entry must still
 /// be over it (the test fails once it is split, so the list only shrinks).
 const PENDING_SPLITS: &[(&str, &str)] = &[
-    ("src/machining/dropcutter.rs", "issue 10"),
     ("src/verify/raytrace.rs", "issue 11"),
     ("src/design/target.rs", "issue 11"),
 ];

@@ -38,10 +38,10 @@ use serde::{Deserialize, Serialize};
 pub use export::{heightmap_png16, stl};
 pub use gcode::{write_gcode, GcodeStats};
 pub use milled::milled_surface;
-pub use raster::{drop_cutter, drop_cutter_reduced, Pass, PassKind, Toolpath};
+pub use raster::{drop_cutter, drop_cutter_reduced, reduce_toolpath, Pass, PassKind, Toolpath};
 pub use safety::check_safety;
 pub use surface::surface_raster;
-pub use toolpath::{reduce_line, reduce_toolpath};
+pub use toolpath::reduce_line;
 
 /// Direction of the scan lines of one pass.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -332,6 +332,28 @@ fn run(
     })
 }
 
+/// Reduce every line of a full-resolution toolpath. Reducing twice would let errors add
+/// up, so an already reduced toolpath is an error.
+pub fn reduce_toolpath(tp: &Toolpath, tol_mm: f64) -> Result<Toolpath, MachiningError> {
+    if !(tol_mm.is_finite() && tol_mm >= 0.0) {
+        return Err(invalid("tolerance", format!("{tol_mm} mm must be ≥ 0")));
+    }
+    if let Some(t) = tp.reduced_tolerance_mm {
+        return Err(invalid(
+            "toolpath",
+            format!("already reduced with tolerance {t} mm"),
+        ));
+    }
+    let mut out = tp.clone();
+    for pass in &mut out.passes {
+        for line in &mut pass.lines {
+            *line = super::toolpath::reduce_line(line, tol_mm);
+        }
+    }
+    out.reduced_tolerance_mm = Some(tol_mm);
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -476,7 +498,7 @@ mod tests {
         };
         let full = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
         let red = no_progress(|p| drop_cutter_reduced(&field, &tool, &params, 1e-4, p)).unwrap();
-        assert_eq!(red, super::super::reduce_toolpath(&full, 1e-4).unwrap());
+        assert_eq!(red, reduce_toolpath(&full, 1e-4).unwrap());
         let kept: usize = red
             .passes
             .iter()

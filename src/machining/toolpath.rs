@@ -15,7 +15,6 @@
 //! it). So no reduced move passes more than [`BELOW_MM`] under the drop surface anywhere.
 
 use super::along::INSERT_MM;
-use super::{invalid, MachiningError, Toolpath};
 
 /// The most a reduced move may pass below the exact drop surface anywhere along it.
 pub const BELOW_MM: f64 = 0.25e-3;
@@ -86,28 +85,6 @@ pub fn reduce_line(pts: &[[f64; 3]], tol_mm: f64) -> Vec<[f64; 3]> {
         out.push(pts[n - 1]);
     }
     out
-}
-
-/// Reduce every line of a full-resolution toolpath. Reducing twice would let errors add
-/// up, so an already reduced toolpath is an error.
-pub fn reduce_toolpath(tp: &Toolpath, tol_mm: f64) -> Result<Toolpath, MachiningError> {
-    if !(tol_mm.is_finite() && tol_mm >= 0.0) {
-        return Err(invalid("tolerance", format!("{tol_mm} mm must be ≥ 0")));
-    }
-    if let Some(t) = tp.reduced_tolerance_mm {
-        return Err(invalid(
-            "toolpath",
-            format!("already reduced with tolerance {t} mm"),
-        ));
-    }
-    let mut out = tp.clone();
-    for pass in &mut out.passes {
-        for line in &mut pass.lines {
-            *line = reduce_line(line, tol_mm);
-        }
-    }
-    out.reduced_tolerance_mm = Some(tol_mm);
-    Ok(out)
 }
 
 #[cfg(test)]

@@ -336,7 +336,7 @@ fn no_cutting_move_passes_under_the_design_surface() {
                 seed ^= seed << 13;
                 seed ^= seed >> 7;
                 seed ^= seed << 17;
-                every || seed % 50 == 0
+                every || seed.is_multiple_of(50)
             })
             .collect();
         assert!(cuts.len() > 1000, "{name}: {} cutting moves", cuts.len());

@@ -16,7 +16,9 @@
 //! "-0"); comments use parentheses (all three dialects accept them) and stay within GRBL's
 //! 80-character line limit on every dialect.
 
-use super::dropcutter::{Cutter, Dropper, Prof};
+use super::cutter::{Cutter, Prof};
+use super::dropcutter::Dropper;
+use super::toolpath::BELOW_MM;
 use super::{
     check_safety, Axis, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError, PassKind,
     Toolpath,
@@ -304,15 +306,11 @@ fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
         GcodeUnits::Inch => "G20",
     })?;
     e.line("G17 G90 G94")?;
-    match gp.dialect {
-        Dialect::Linuxcnc => {
-            // Never "P0": at least one unit of the program's resolution.
-            let res_mm = 10f64.powi(-(e.decimals as i32)) / e.scale;
-            let p = e.num(gp.tolerance_mm.max(res_mm));
-            e.line(&format!("G64 P{p}"))?
-        }
-        Dialect::Mach3 => e.line("G64")?,
-        Dialect::Grbl => {}
+    match (gp.exact_stop, gp.dialect) {
+        (true, _) => e.line("G61")?,
+        (false, Dialect::Linuxcnc) => e.line(&format!("G64 P{}", blend_p(e, gp)))?,
+        (false, Dialect::Mach3) => e.line("G64")?,
+        (false, Dialect::Grbl) => {}
     }
     e.mv(0, [None, None, Some(gp.safe_z_mm)], None)?;
     e.line(&format!("M3 S{}", fmt_fixed(gp.spindle_rpm, 0)))?;
@@ -322,6 +320,41 @@ fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
         e.line("M8")?;
     }
     Ok(())
+}
+
+/// LinuxCNC's blending tolerance in program units: the merge tolerance, never "P0" (at
+/// least one unit of the program's resolution).
+fn blend_p(e: &Emitter, gp: &GcodeParams) -> String {
+    let res_mm = 10f64.powi(-(e.decimals as i32)) / e.scale;
+    e.num(gp.tolerance_mm.max(res_mm))
+}
+
+/// What the controller does at the corners between moves, and what bounds it (a blended
+/// corner is cut inside the programmed one, so it can gouge as far as the blending goes).
+fn blending_lines(e: &Emitter, gp: &GcodeParams, units: &str) -> Vec<String> {
+    if gp.exact_stop {
+        return vec![match gp.dialect {
+            Dialect::Linuxcnc => "blending: none, G61 exact path (machine.exact_stop)".to_string(),
+            Dialect::Grbl => "blending: none, G61 exact path (machine.exact_stop)".to_string(),
+            Dialect::Mach3 => "blending: none, G61 exact stop (machine.exact_stop)".to_string(),
+        }];
+    }
+    let tol = blend_p(e, gp);
+    match gp.dialect {
+        Dialect::Linuxcnc => vec![
+            format!("blending: G64 P{tol}: LinuxCNC keeps the path within {tol} {units}"),
+            "of the moves (naive-CAM merging too: Q defaults to P)".to_string(),
+        ],
+        Dialect::Grbl => vec![
+            "blending: none: GRBL follows the moves exactly; its junction".to_string(),
+            "deviation $11 only sets how fast it may pass a corner".to_string(),
+        ],
+        Dialect::Mach3 => vec![
+            "blending: Mach3 constant velocity (G64, takes no P): corners are".to_string(),
+            format!("rounded within General Config's CV Dist Tolerance: set it <= {tol}"),
+            format!("{units}, or set machine.exact_stop = true for G61"),
+        ],
+    }
 }
 
 fn postamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
@@ -398,7 +431,12 @@ fn header_lines(
             f4(gp.safe_z_mm)
         ),
         format!("steep facets left with material: {}", tp.steep_facets.len()),
+        format!(
+            "moves: at most {} um under the drop-cutter surface, plus X/Y rounding",
+            fmt_fixed(BELOW_MM * 1e3, 2)
+        ),
     ];
+    h.extend(blending_lines(&new_emitter(&mut Null, gp), gp, units));
     for (k, pass) in tp.passes.iter().enumerate() {
         let axis = match pass.axis {
             Axis::X => "x",
@@ -517,384 +555,5 @@ pub fn write_gcode(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::machining::bench::{
-        bench_field, paper_gcode_params, paper_machine, paper_path_params, paper_tool,
-    };
-    use crate::machining::dropcutter::tests::random_field;
-    use crate::machining::{drop_cutter, Direction, Header, PathParams};
-    use crate::types::no_progress;
-    use rand::SeedableRng;
-    use rand_pcg::Pcg64;
-
-    fn params(dialect: Dialect, units: GcodeUnits) -> GcodeParams {
-        GcodeParams {
-            dialect,
-            units,
-            feed_mm_min: 600.0,
-            plunge_feed_mm_min: 200.0,
-            rapid_mm_min: 3000.0,
-            accel_mm_s2: 200.0,
-            spindle_rpm: 12000.0,
-            coolant: true,
-            safe_z_mm: 2.0,
-            tolerance_mm: 0.0005,
-            header: Header {
-                project: "test (with parens) ünïcode".into(),
-                tile: "t1".into(),
-                glint_version: "0.1.0".into(),
-            },
-        }
-    }
-
-    fn limits() -> MachineLimits {
-        MachineLimits {
-            envelope_mm: [200.0, 200.0, 50.0],
-            max_feed_mm_min: 3000.0,
-            floor_mm: -10.0,
-            stock_thickness_mm: 6.0,
-        }
-    }
-
-    fn setup(direction: Direction) -> (FacetField, Tool, Toolpath) {
-        let mut rng = Pcg64::seed_from_u64(5);
-        let field = random_field(&mut rng, 4, 3, 1.0, 0.5);
-        let tool = paper_tool();
-        let pp = PathParams {
-            step_along_mm: 0.05,
-            step_across_mm: 0.1,
-            direction,
-            ..PathParams::default()
-        };
-        let tp = no_progress(|p| drop_cutter(&field, &tool, &pp, p)).unwrap();
-        (field, tool, tp)
-    }
-
-    /// Parser-free check of a program: words per dialect, number format, lengths, floor.
-    fn check_program(text: &str, gp: &GcodeParams, floor_mm: f64, stats: &GcodeStats) {
-        let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines.len() as u64, stats.lines_total);
-        assert!(
-            lines[0].starts_with("(glint "),
-            "header first: {}",
-            lines[0]
-        );
-        assert!(text.contains("(project: test [with parens]"));
-        assert!(text.contains("(tool: cone 38 deg included"));
-        assert!(text.contains("est "));
-        let allowed_codes: &[&str] = match gp.dialect {
-            Dialect::Grbl => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G90", "G94", "M2", "M3", "M5", "M8", "M9",
-            ],
-            Dialect::Linuxcnc => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G64", "G90", "G94", "M2", "M3", "M5", "M8",
-                "M9",
-            ],
-            Dialect::Mach3 => &[
-                "G0", "G1", "G4", "G17", "G20", "G21", "G64", "G90", "G94", "M30", "M3", "M5",
-                "M8", "M9",
-            ],
-        };
-        let (scale, dec) = match gp.units {
-            GcodeUnits::Mm => (1.0, 4),
-            GcodeUnits::Inch => (25.4, 5),
-        };
-        let mut min_z = f64::INFINITY;
-        for l in &lines {
-            assert!(l.len() <= 80, "line longer than 80: {l}");
-            assert!(l.is_ascii());
-            if l.starts_with('(') {
-                assert!(
-                    l.ends_with(')') && l[1..l.len() - 1].chars().all(|c| c != '(' && c != ')')
-                );
-                continue;
-            }
-            for w in l.split(' ') {
-                let (letter, num) = w.split_at(1);
-                assert!("GMXYZFSP".contains(letter), "word {w} in {l}");
-                if gp.dialect == Dialect::Grbl {
-                    assert_ne!(letter, "O");
-                }
-                assert!(!num.contains(['e', 'E']), "exponent in {l}");
-                assert!(
-                    num != "-0" && !num.starts_with("-0.")
-                        || num
-                            .trim_start_matches(['-', '0', '.'])
-                            .chars()
-                            .any(|c| c != '0'),
-                    "negative zero in {l}"
-                );
-                let v: f64 = num
-                    .parse()
-                    .unwrap_or_else(|_| panic!("number {num} in {l}"));
-                if let Some(frac) = num.split('.').nth(1) {
-                    assert!(frac.len() <= dec && !frac.ends_with('0'), "format of {num}");
-                }
-                if letter == "G" || letter == "M" {
-                    assert!(
-                        allowed_codes.contains(&w),
-                        "{w} not allowed on {:?}",
-                        gp.dialect
-                    );
-                }
-                if letter == "Z" {
-                    min_z = min_z.min(v * scale);
-                }
-            }
-        }
-        assert!(min_z >= floor_mm);
-        assert!((min_z - stats.min_z_mm).abs() < 1e-3);
-        assert_eq!(
-            *lines.last().unwrap(),
-            if gp.dialect == Dialect::Mach3 {
-                "M30"
-            } else {
-                "M2"
-            }
-        );
-        assert!(lines.contains(&"M5") && lines.contains(&"M8") && lines.contains(&"M9"));
-    }
-
-    #[test]
-    fn programs_are_well_formed_for_every_dialect() {
-        let (field, tool, tp) = setup(Direction::ZigZag);
-        for dialect in [Dialect::Linuxcnc, Dialect::Grbl, Dialect::Mach3] {
-            for units in [GcodeUnits::Mm, GcodeUnits::Inch] {
-                let gp = params(dialect, units);
-                let mut out = Vec::new();
-                let stats = write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
-                let text = String::from_utf8(out).unwrap();
-                check_program(&text, &gp, limits().floor_mm, &stats);
-                assert_eq!(stats.lines_per_pass.len(), 2);
-                assert!(stats.minutes_total > stats.minutes_per_pass.iter().sum::<f64>());
-                assert!(text.contains(match units {
-                    GcodeUnits::Mm => "G21",
-                    GcodeUnits::Inch => "G20",
-                }));
-            }
-        }
-    }
-
-    /// Replays a program's moves (mm programs) and checks that no feed move passes below
-    /// the drop-cutter surface (sampled densely), i.e. links and reduction cannot gouge
-    /// beyond the reduction tolerance.
-    #[test]
-    fn replayed_moves_never_gouge() {
-        for direction in [Direction::ZigZag, Direction::OneWay] {
-            let (field, tool, tp) = setup(direction);
-            let gp = params(Dialect::Linuxcnc, GcodeUnits::Mm);
-            let mut out = Vec::new();
-            write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
-            let text = String::from_utf8(out).unwrap();
-            let d = Dropper::new(&field, &tool).unwrap();
-            let drop = |x: f64, y: f64| d.drop_at(x, y) - d.top;
-            // X/Y are rounded to 0.1 µm: on a flank of slope cot(19°) that moves the drop
-            // surface by up to cot(19°)·0.05 µm·√2 under the programmed point.
-            let xy_round = 0.5e-4 * std::f64::consts::SQRT_2 / 19f64.to_radians().tan() + 1e-9;
-            let mut pos = [f64::NAN; 3];
-            let mut g = 0;
-            let mut links = 0;
-            let mut pass: Option<usize> = None;
-            for l in text.lines() {
-                if let Some(rest) = l.strip_prefix("(pass ") {
-                    if let Some(k) = rest.split(':').next().and_then(|k| k.parse::<usize>().ok()) {
-                        if rest.contains("lines") {
-                            pass = Some(k - 1);
-                        }
-                    }
-                    continue;
-                }
-                if l.starts_with('(') {
-                    continue;
-                }
-                let mut new = pos;
-                for w in l.split(' ') {
-                    let (c, n) = w.split_at(1);
-                    match c {
-                        "G" if n == "0" || n == "1" => g = n.parse().unwrap(),
-                        "X" => new[0] = n.parse().unwrap(),
-                        "Y" => new[1] = n.parse().unwrap(),
-                        "Z" => new[2] = n.parse().unwrap(),
-                        _ => {}
-                    }
-                }
-                if pos.iter().all(|v| v.is_finite()) && new != pos {
-                    if g == 0 {
-                        assert!(
-                            pos[2] >= gp.safe_z_mm - 1e-9 || new[2] > pos[2],
-                            "rapid below safe Z: {l}"
-                        );
-                        assert!(new[2] >= pos[2].min(gp.safe_z_mm), "rapid down: {l}");
-                    } else {
-                        let p = &tp.passes[pass.unwrap()];
-                        let (along, across) = match p.axis {
-                            Axis::X => (0, 1),
-                            Axis::Y => (1, 0),
-                        };
-                        let da = p.step_along_mm;
-                        for k in 0..=40 {
-                            let u = k as f64 / 40.0;
-                            let q: Vec<f64> =
-                                (0..3).map(|i| pos[i] + u * (new[i] - pos[i])).collect();
-                            if new[across] != pos[across] || new[along] == pos[along] {
-                                // Links and plunges: never below the exact drop surface.
-                                if new[across] != pos[across] {
-                                    links += usize::from(k == 0);
-                                }
-                                if new[along] == pos[along]
-                                    && new[across] == pos[across]
-                                    && new[2] > pos[2]
-                                {
-                                    continue; // retract / lift
-                                }
-                                assert!(
-                                    q[2] >= drop(q[0], q[1]) - xy_round,
-                                    "link gouge at {q:?}: {l}"
-                                );
-                            } else {
-                                // Cutting moves: within tolerance of the full-resolution
-                                // path (straight between drop-cutter positions).
-                                let t = q[along] / da;
-                                let (i0, f) = (t.floor(), t - t.floor());
-                                let at = |a: f64| {
-                                    let mut c = [q[0], q[1]];
-                                    c[along] = a * da;
-                                    drop(c[0], c[1])
-                                };
-                                let reference = (1.0 - f) * at(i0) + f * at(i0 + 1.0);
-                                assert!(
-                                    q[2] >= reference - gp.tolerance_mm - xy_round,
-                                    "{:.6} below the full path at {q:?}: {l}",
-                                    reference - q[2]
-                                );
-                            }
-                        }
-                    }
-                }
-                pos = new;
-            }
-            if direction == Direction::ZigZag {
-                assert!(links > 0, "zig-zag links at cutting height");
-            }
-        }
-    }
-
-    #[test]
-    fn safety_errors_name_the_limit_and_write_nothing() {
-        let (field, tool, tp) = setup(Direction::ZigZag);
-        let ok = params(Dialect::Grbl, GcodeUnits::Mm);
-        let expect =
-            |gp: &GcodeParams, lim: &MachineLimits, tool: &Tool, tp: &Toolpath, limit: &str| {
-                let mut out = Vec::new();
-                match write_gcode(tp, &field, tool, gp, lim, &mut out) {
-                    Err(MachiningError::Safety { limit: l, message }) => {
-                        assert_eq!(l, limit, "{message}");
-                        assert!(message.chars().any(|c| c.is_ascii_digit()), "{message}");
-                    }
-                    other => panic!("expected {limit} error, got {other:?}"),
-                }
-                assert!(out.is_empty());
-            };
-        let mut gp = ok.clone();
-        gp.feed_mm_min = -5.0;
-        expect(&gp, &limits(), &tool, &tp, "feed");
-        gp.feed_mm_min = 5000.0;
-        expect(&gp, &limits(), &tool, &tp, "max_feed");
-        let mut lim = limits();
-        lim.envelope_mm = [3.0, 200.0, 50.0];
-        expect(&ok, &lim, &tool, &tp, "envelope");
-        let mut lim = limits();
-        lim.floor_mm = -0.1;
-        expect(&ok, &lim, &tool, &tp, "floor");
-        let mut short = tool.clone();
-        short.flute_length_mm = 0.05;
-        expect(&ok, &limits(), &short, &tp, "flute length");
-        // A 0.05 mm flat end mill cannot clear 0.1 mm stepover.
-        let flat = Tool {
-            shape: ToolShape::Flat { diameter_mm: 0.05 },
-            flute_length_mm: 5.0,
-            max_radius_mm: 0.025,
-        };
-        let tpf = no_progress(|p| {
-            drop_cutter(
-                &field,
-                &flat,
-                &PathParams {
-                    step_along_mm: 0.05,
-                    step_across_mm: 0.1,
-                    ..PathParams::default()
-                },
-                p,
-            )
-        })
-        .unwrap();
-        expect(&ok, &limits(), &flat, &tpf, "stepover");
-        let mut out = Vec::new();
-        assert!(write_gcode(&tp, &field, &tool, &ok, &limits(), &mut out).is_ok());
-    }
-
-    #[test]
-    fn move_time_matches_integration() {
-        for (len, v, a) in [
-            (10.0, 600.0, 100.0),
-            (0.01, 600.0, 100.0),
-            (1.0, 3000.0, 50.0),
-        ] {
-            // Step in time at the highest speed that can still stop at the end.
-            let vmax = v / 60.0;
-            let (mut x, mut vel, mut t) = (0.0f64, 0.0f64, 0.0f64);
-            let dt = 1e-6;
-            while len - x > 1e-9 && t < 100.0 {
-                let next = (vel + a * dt).min(vmax).min((2.0 * a * (len - x)).sqrt());
-                x += 0.5 * (vel + next) * dt;
-                vel = next;
-                t += dt;
-            }
-            let m = move_time_s(len, v, a);
-            assert!(
-                (m - t).abs() < 1e-3 * m.max(0.01),
-                "{len} {v} {a}: {m} vs {t}"
-            );
-        }
-    }
-
-    #[test]
-    fn fixed_point_numbers() {
-        assert_eq!(fmt_fixed(-0.00001, 4), "0");
-        assert_eq!(fmt_fixed(1e-12, 4), "0");
-        assert_eq!(fmt_fixed(1.5, 4), "1.5");
-        assert_eq!(fmt_fixed(-2.0, 4), "-2");
-        assert_eq!(fmt_fixed(123456789.123456, 5), "123456789.12346");
-        assert!(!fmt_fixed(1e21, 4).contains('e'));
-    }
-
-    #[test]
-    #[ignore]
-    fn paper_estimate() {
-        let field = bench_field(1, 30, 30, 1.016, 0.3);
-        let tool = paper_tool();
-        let t = std::time::Instant::now();
-        let tp = no_progress(|p| drop_cutter(&field, &tool, &paper_path_params(), p)).unwrap();
-        let t_dc = t.elapsed().as_secs_f64();
-        for tol in [0.0005, 0.00254] {
-            let mut gp = paper_gcode_params();
-            gp.tolerance_mm = tol;
-            let t = std::time::Instant::now();
-            let mut out = Vec::new();
-            let st = write_gcode(&tp, &field, &tool, &gp, &paper_machine(), &mut out).unwrap();
-            println!(
-                "tol {tol} mm: drop-cutter {t_dc:.2} s, write {:.2} s, {} bytes; lines/pass {:?}, total {}; minutes/pass {:?}, total {:.1} min = {:.2} h; feed path {:.0} mm; pure-feed time {:.2} h",
-                t.elapsed().as_secs_f64(),
-                out.len(),
-                st.lines_per_pass,
-                st.lines_total,
-                st.minutes_per_pass.iter().map(|m| (m * 10.0).round() / 10.0).collect::<Vec<_>>(),
-                st.minutes_total,
-                st.minutes_total / 60.0,
-                st.path_length_mm,
-                st.path_length_mm / gp.feed_mm_min / 60.0
-            );
-        }
-    }
-}
+#[path = "gcode_tests.rs"]
+mod tests;

@@ -2,7 +2,11 @@
 //! "surface, toolpath" and §4 "G-code frame").
 //!
 //! - [`surface`]: the designed surface as a height raster at the machine step;
+//! - [`along`]: the drop surface between raster positions: vertices where a chord would
+//!   pass under it;
+//! - [`cutter`]: the tool's radial profile and the closed forms the drop and the sweep need;
 //! - [`dropcutter`]: exact drop-cutter of cone / ball / flat tools against the planar facets;
+//! - [`raster`]: the raster passes: every scan line dropped and handed to the reduction;
 //! - [`toolpath`]: collinear point reduction of scan lines;
 //! - [`gcode`]: streaming G-code writer (LinuxCNC, GRBL, Mach3) and time estimates;
 //! - [`safety`]: machine-limit checks run before any G-code byte is written;
@@ -15,24 +19,29 @@
 //! ([`FacetField::top_mm`](crate::types::FacetField::top_mm)), negative into the stock.
 //! Toolpath points are tool-tip positions in that frame.
 
+pub mod along;
 pub mod bench;
+pub mod cutter;
 pub mod dropcutter;
 pub mod export;
 pub mod gcode;
 pub mod milled;
+pub mod raster;
 pub mod safety;
 pub mod surface;
+#[cfg(test)]
+pub(crate) mod testutil;
 pub mod toolpath;
 
 use serde::{Deserialize, Serialize};
 
-pub use dropcutter::{drop_cutter, drop_cutter_reduced, Pass, PassKind, Toolpath};
 pub use export::{heightmap_png16, stl};
 pub use gcode::{write_gcode, GcodeStats};
 pub use milled::milled_surface;
+pub use raster::{drop_cutter, drop_cutter_reduced, reduce_toolpath, Pass, PassKind, Toolpath};
 pub use safety::check_safety;
 pub use surface::surface_raster;
-pub use toolpath::{reduce_line, reduce_toolpath};
+pub use toolpath::reduce_line;
 
 /// Direction of the scan lines of one pass.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -160,8 +169,11 @@ pub struct GcodeParams {
     pub coolant: bool,
     /// Retract height above Z = 0.
     pub safe_z_mm: f64,
-    /// Collinear-merge tolerance (used when the toolpath is not reduced yet).
+    /// Collinear-merge tolerance (used when the toolpath is not reduced yet), and the path
+    /// blending tolerance LinuxCNC is given (`G64 P`).
     pub tolerance_mm: f64,
+    /// Write `G61` (no corner blending) instead of the dialect's blending mode.
+    pub exact_stop: bool,
     pub header: Header,
 }
 

@@ -20,7 +20,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::engine::{store, Engine, Event, Sink, Status, Store, TileFailure};
+use crate::engine::{
+    remote::Remote, store, Engine, Event, Sink, Source, Status, Store, TileFailure,
+};
 use crate::pipeline::{self, TileProducts};
 use crate::project::{self, Project};
 
@@ -34,6 +36,8 @@ pub struct BuildOptions {
     pub cache: Option<PathBuf>,
     /// Build only these tiles (all when empty).
     pub tiles: Vec<String>,
+    /// A shared cache behind the local one (command line and environment only).
+    pub remote: Option<crate::engine::remote::RemoteConfig>,
 }
 
 /// The result of one tile.
@@ -57,7 +61,10 @@ pub struct BuildSummary {
     pub success: bool,
     pub cancelled: bool,
     pub built: usize,
+    /// Fresh stages, whether found locally or downloaded.
     pub fresh: usize,
+    /// Of the fresh stages, those downloaded from the remote cache.
+    pub remote: usize,
     pub ms: f64,
     pub tiles: Vec<TileResult>,
 }
@@ -67,7 +74,7 @@ impl BuildSummary {
     pub fn finished_event(&self) -> serde_json::Value {
         serde_json::json!({
             "reason": "build-finished", "success": self.success, "cancelled": self.cancelled,
-            "built": self.built, "fresh": self.fresh, "ms": self.ms, "tiles": self.tiles,
+            "built": self.built, "fresh": self.fresh, "remote": self.remote, "ms": self.ms, "tiles": self.tiles,
         })
     }
 }
@@ -101,17 +108,21 @@ pub fn default_cache(dir: &Path) -> PathBuf {
 /// Counts stage statuses while forwarding events.
 struct Counting<'a> {
     inner: &'a dyn Sink,
-    counts: Mutex<(usize, usize)>,
+    /// (built, fresh, of which remote).
+    counts: Mutex<(usize, usize, usize)>,
     log: Mutex<Vec<Event>>,
 }
 
 impl Sink for Counting<'_> {
     fn event(&self, e: &Event) {
-        if let Event::Stage { status, .. } = e {
+        if let Event::Stage { status, source, .. } = e {
             let mut c = self.counts.lock().expect("counts");
             match status {
                 Status::Built => c.0 += 1,
                 Status::Fresh => c.1 += 1,
+            }
+            if *source == Source::Remote {
+                c.2 += 1;
             }
         }
         self.log.lock().expect("log").push(e.clone());
@@ -142,15 +153,17 @@ pub fn build(
     })?;
     let counting = Counting {
         inner: sink,
-        counts: Mutex::new((0, 0)),
+        counts: Mutex::new((0, 0, 0)),
         log: Mutex::new(Vec::new()),
     };
+    let remote = opts.remote.clone().map(Remote::new);
     let engine = Engine {
         store: store.clone(),
         project: project.file.project.name.clone(),
         sink: &counting,
         cancel: cancel.clone(),
         dry_run: false,
+        remote: remote.as_ref(),
     };
     let selected: Vec<_> = project
         .tiles
@@ -213,12 +226,13 @@ pub fn build(
             source,
         })?;
     }
-    let (built, fresh) = *counting.counts.lock().expect("counts");
+    let (built, fresh, from_remote) = *counting.counts.lock().expect("counts");
     let summary = BuildSummary {
         success: tiles.iter().all(|t| t.ok),
         cancelled,
         built,
         fresh,
+        remote: from_remote,
         ms: (start.elapsed().as_secs_f64() * 1e6).round() / 1e3,
         tiles,
     };

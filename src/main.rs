@@ -10,7 +10,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{HumanBytes, MultiProgress, ProgressBar, ProgressStyle};
 
 use glint::build::{self, BuildOptions, BuildSummary};
-use glint::engine::{Event, Sink, Status};
+use glint::engine::remote::RemoteConfig;
+use glint::engine::{Event, Sink, Source, Status};
 use glint::project;
 
 /// glint compiles a reflectance design (a TOML project) into a surface you can mill:
@@ -57,6 +58,17 @@ struct BuildArgs {
     /// Build only this tile (repeatable).
     #[arg(long = "tile")]
     tiles: Vec<String>,
+    /// Share built stages through an HTTP cache server (Bazel's protocol: /ac/, /cas/);
+    /// also GLINT_REMOTE_CACHE. An extra request header (e.g. authentication) comes from
+    /// GLINT_REMOTE_CACHE_HEADER="Name: value". Never taken from the project file.
+    #[arg(long, value_name = "URL")]
+    remote_cache: Option<String>,
+    /// Download from the remote cache but never upload to it.
+    #[arg(long)]
+    remote_cache_read_only: bool,
+    /// Bound on one request to the remote cache, in seconds (connecting: at most 5 s).
+    #[arg(long, value_name = "SECS", default_value_t = 60.0)]
+    remote_cache_timeout: f64,
 }
 
 #[derive(Subcommand)]
@@ -153,12 +165,18 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(args) => Ok(cmd_build(&args)),
-        Command::Watch(args) => Ok(glint::watch::watch(
-            &args.project,
-            &watch_options(&args),
-            args.message_format == MessageFormat::Json,
-            args.explain,
-        )),
+        Command::Watch(args) => match build_options(&args) {
+            Ok(opts) => Ok(glint::watch::watch(
+                &args.project,
+                &opts,
+                args.message_format == MessageFormat::Json,
+                args.explain,
+            )),
+            Err(e) => {
+                eprintln!("error: {e}");
+                Ok(ExitCode::from(2))
+            }
+        },
         Command::Check { project } => match project::load(&project) {
             Ok(p) => {
                 println!(
@@ -328,12 +346,40 @@ fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     }
 }
 
-fn watch_options(args: &BuildArgs) -> BuildOptions {
-    BuildOptions {
+/// The build options of `build` and `watch`; an unusable remote-cache setting is an error
+/// of the command line.
+fn build_options(args: &BuildArgs) -> Result<BuildOptions, String> {
+    Ok(BuildOptions {
         out: args.out.clone(),
         cache: args.cache.clone(),
         tiles: args.tiles.clone(),
+        remote: remote_config(args)?,
+    })
+}
+
+/// `--remote-cache` or GLINT_REMOTE_CACHE, with GLINT_REMOTE_CACHE_HEADER.
+fn remote_config(args: &BuildArgs) -> Result<Option<RemoteConfig>, String> {
+    let from_env = std::env::var("GLINT_REMOTE_CACHE")
+        .ok()
+        .filter(|u| !u.trim().is_empty());
+    let Some(url) = args.remote_cache.clone().or(from_env) else {
+        return Ok(None);
+    };
+    let t = args.remote_cache_timeout;
+    if !(t.is_finite() && t > 0.0 && t <= 86_400.0) {
+        return Err(format!(
+            "--remote-cache-timeout {t}: a number of seconds in (0, 86400] is allowed"
+        ));
     }
+    let header = std::env::var("GLINT_REMOTE_CACHE_HEADER").ok();
+    RemoteConfig::new(
+        &url,
+        args.remote_cache_read_only,
+        header.as_deref().filter(|h| !h.trim().is_empty()),
+        std::time::Duration::from_secs_f64(t),
+    )
+    .map(Some)
+    .map_err(|e| e.to_string())
 }
 
 fn cmd_build(args: &BuildArgs) -> ExitCode {
@@ -367,7 +413,14 @@ fn cmd_build(args: &BuildArgs) -> ExitCode {
         Box::new(HumanSink::new(args.explain))
     };
     let cancel = Arc::new(AtomicBool::new(false));
-    match build::build(&project, &watch_options(args), sink.as_ref(), cancel) {
+    let opts = match build_options(args) {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match build::build(&project, &opts, sink.as_ref(), cancel) {
         Ok(summary) => {
             finish(&summary, json);
             if summary.success {
@@ -428,8 +481,13 @@ pub fn finish(summary: &BuildSummary, json: bool) {
             );
         }
     }
+    let remote = if summary.remote > 0 {
+        format!(" ({} downloaded from the remote cache)", summary.remote)
+    } else {
+        String::new()
+    };
     eprintln!(
-        "{} in {:.2} s: {} stage{} built, {} fresh",
+        "{} in {:.2} s: {} stage{} built, {} fresh{remote}",
         if summary.success {
             "finished"
         } else {
@@ -521,6 +579,7 @@ impl Sink for HumanSink {
                 tile,
                 stage,
                 status,
+                source,
                 ms,
                 explain,
                 ..
@@ -532,6 +591,12 @@ impl Sink for HumanSink {
                     .remove(&(tile.clone(), stage.clone()))
                 {
                     bar.finish_and_clear();
+                }
+                if *source == Source::Remote {
+                    self.say(format!(
+                        "{:>12} {tile}/{stage} (fresh from the remote cache, {:.0} ms)",
+                        "remote", ms
+                    ));
                 }
                 if *status == Status::Built {
                     let line = format!("{:>12} {tile}/{stage} ({:.0} ms)", "built", ms);
@@ -553,6 +618,21 @@ impl Sink for HumanSink {
                     "warning",
                     &object[..12]
                 ));
+            }
+            Event::RemoteCorrupt {
+                tile,
+                stage,
+                object,
+            } => {
+                self.say(format!(
+                    "{:>12} {tile}/{stage}: remote cache object {}… failed its hash check; \
+                     building it here",
+                    "warning",
+                    &object[..12]
+                ));
+            }
+            Event::RemoteUnavailable { message } => {
+                self.say(format!("{:>12} {message}", "warning"));
             }
             Event::StageFailed {
                 tile,

@@ -14,11 +14,12 @@
 //! On a hit the output object is re-hashed (a flipped byte is a miss, reported and repaired)
 //! but decoded only if a later stage actually needs the value ([`Artifact::value`]).
 
+pub mod remote;
 pub mod store;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use serde::de::DeserializeOwned;
@@ -171,10 +172,10 @@ impl Node {
     }
 }
 
-/// An artifact of stage `S`: its output digest and, on demand, the decoded value.
+/// An artifact of stage `S`: its output digest and, on demand, the decoded value. A hit
+/// holds no bytes: the object was re-hashed in place and is read only when decoded.
 pub struct Artifact<S: Stage> {
     pub digest: Digest,
-    bytes: Mutex<Option<Vec<u8>>>,
     value: OnceLock<Result<Arc<S::Output>, String>>,
     store: Store,
 }
@@ -184,13 +185,10 @@ impl<S: Stage> Artifact<S> {
     pub fn value(&self) -> Result<Arc<S::Output>, StageError> {
         self.value
             .get_or_init(|| {
-                let bytes = match self.bytes.lock().expect("artifact bytes").take() {
-                    Some(b) => b,
-                    None => match self.store.get(&self.digest) {
-                        Ok(store::Read_::Hit(b)) => b,
-                        Ok(_) => return Err("cache object vanished during the build".into()),
-                        Err(e) => return Err(e.to_string()),
-                    },
+                let bytes = match self.store.get(&self.digest) {
+                    Ok(store::Read_::Hit(b)) => b,
+                    Ok(_) => return Err("cache object vanished during the build".into()),
+                    Err(e) => return Err(e.to_string()),
                 };
                 postcard::from_bytes(&bytes)
                     .map(Arc::new)
@@ -214,6 +212,16 @@ pub enum Status {
     Fresh,
 }
 
+/// Where a fresh stage's output came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Source {
+    /// This machine: built now, or found in the local cache.
+    Local,
+    /// Downloaded from the remote cache (and stored locally) in this build.
+    Remote,
+}
+
 /// Events the engine emits; the CLI renders them (human or JSON lines).
 #[derive(Debug, Clone, Serialize)]
 #[serde(tag = "reason", rename_all = "kebab-case")]
@@ -223,6 +231,7 @@ pub enum Event {
         tile: String,
         stage: String,
         status: Status,
+        source: Source,
         ms: f64,
         key: String,
         output: String,
@@ -235,6 +244,16 @@ pub enum Event {
         stage: String,
         object: String,
     },
+    /// An object from the remote cache failed its hash check: nothing was stored, the
+    /// stage was built here (and its good output uploaded over the bad one).
+    RemoteCorrupt {
+        tile: String,
+        stage: String,
+        object: String,
+    },
+    /// The remote cache failed (down, slow, an error status, a refused upload); the build
+    /// goes on without it. Emitted once per build.
+    RemoteUnavailable { message: String },
     /// A stage failed; its tile fails.
     StageFailed {
         tile: String,
@@ -266,6 +285,8 @@ pub struct Engine<'s> {
     /// Answer from the cache only: a stage without a cached output fails with
     /// [`StageError::Stale`] instead of running (`glint graph`).
     pub dry_run: bool,
+    /// The shared cache behind the local one, if any (never in a dry run).
+    pub remote: Option<&'s remote::Remote>,
 }
 
 /// A failure that fails a tile: which stage, and why.
@@ -326,32 +347,33 @@ impl Engine<'_> {
                 .map(|(n, d)| (n.to_string(), d.to_hex().to_string()))
                 .collect(),
         };
-        let stage_event = |status, out: &Digest, explain| Event::Stage {
+        let stage_event = |status, source, out: &Digest, explain| Event::Stage {
             tile: tile.into(),
             stage: S::NAME.into(),
             status,
+            source,
             ms: ms(start),
             key: key.to_hex().to_string(),
             output: out.to_hex().to_string(),
             explain,
         };
         let mut corrupt = false;
+        let hit = |out: Digest, source| {
+            if !self.dry_run {
+                self.save_record(&explain_path, &record);
+            }
+            self.sink
+                .event(&stage_event(Status::Fresh, source, &out, Vec::new()));
+            Artifact {
+                digest: out,
+                value: OnceLock::new(),
+                store: self.store.clone(),
+            }
+        };
         if let Some(out) = self.store.action(&key) {
-            match self.store.get(&out) {
-                Ok(store::Read_::Hit(bytes)) => {
-                    if !self.dry_run {
-                        self.save_record(&explain_path, &record);
-                    }
-                    self.sink
-                        .event(&stage_event(Status::Fresh, &out, Vec::new()));
-                    return Ok(Artifact {
-                        digest: out,
-                        bytes: Mutex::new(Some(bytes)),
-                        value: OnceLock::new(),
-                        store: self.store.clone(),
-                    });
-                }
-                Ok(store::Read_::Corrupt) => {
+            match self.store.check(&out) {
+                Ok(store::Check::Intact { .. }) => return Ok(hit(out, Source::Local)),
+                Ok(store::Check::Corrupt) => {
                     corrupt = true;
                     self.sink.event(&Event::CacheCorrupt {
                         tile: tile.into(),
@@ -359,12 +381,18 @@ impl Engine<'_> {
                         object: out.to_hex().to_string(),
                     });
                 }
-                Ok(store::Read_::Missing) => {}
+                Ok(store::Check::Missing) => {}
                 Err(e) => return Err(fail(StageError::Failed(e.to_string()))),
             }
         }
         if self.dry_run {
             return Err(fail(StageError::Stale));
+        }
+        if let Some(out) = self.from_remote(tile, S::NAME, &key) {
+            self.store
+                .set_action(&key, &out)
+                .map_err(|e| fail(StageError::Failed(e.to_string())))?;
+            return Ok(hit(out, Source::Remote));
         }
         let explain = self.explain(&explain_path, &record, corrupt);
         if S::LONG {
@@ -397,24 +425,80 @@ impl Engine<'_> {
                 return Err(fail(e));
             }
         };
-        let bytes = encode(&value);
+        // Encoded straight into the store, hashed while written (never a whole Vec).
         let out = self
             .store
-            .put(&bytes)
+            .put_with(|w| {
+                postcard::to_io(&value, w)
+                    .map(|_| ())
+                    .map_err(std::io::Error::other)
+            })
             .map_err(|e| fail(StageError::Failed(e.to_string())))?;
         self.store
             .set_action(&key, &out)
             .map_err(|e| fail(StageError::Failed(e.to_string())))?;
+        self.to_remote(&key, &out);
         self.save_record(&explain_path, &record);
-        self.sink.event(&stage_event(Status::Built, &out, explain));
+        self.sink
+            .event(&stage_event(Status::Built, Source::Local, &out, explain));
         let art = Artifact {
             digest: out,
-            bytes: Mutex::new(None),
             value: OnceLock::new(),
             store: self.store.clone(),
         };
         let _ = art.value.set(Ok(Arc::new(value)));
         Ok(art)
+    }
+
+    /// A local miss asks the remote: its action entry, then the object it names, downloaded
+    /// into the local store and re-hashed there. `None` is a miss (a fault, reported once,
+    /// is a miss too).
+    fn from_remote(&self, tile: &str, stage: &str, key: &Digest) -> Option<Digest> {
+        let remote = self.remote.filter(|r| r.usable())?;
+        let result = remote.action(key).and_then(|entry| match entry {
+            None => Ok(None),
+            Some(out) => match self.store.check(&out)? {
+                // Already here (another project or tile made the same bytes).
+                store::Check::Intact { .. } => Ok(Some(out)),
+                _ => match remote.fetch(&self.store, &out)? {
+                    remote::Fetched::Stored { .. } => Ok(Some(out)),
+                    // An action entry whose object is gone is a miss.
+                    remote::Fetched::Missing => Ok(None),
+                    remote::Fetched::Corrupt => {
+                        self.sink.event(&Event::RemoteCorrupt {
+                            tile: tile.into(),
+                            stage: stage.into(),
+                            object: out.to_hex().to_string(),
+                        });
+                        Ok(None)
+                    }
+                },
+            },
+        });
+        result.unwrap_or_else(|fault| {
+            self.remote_fault(remote, &fault);
+            None
+        })
+    }
+
+    /// Share a built output: the object first, then the action entry naming it.
+    fn to_remote(&self, key: &Digest, out: &Digest) {
+        if let Some(remote) = self.remote.filter(|r| r.writable()) {
+            if let Err(fault) = remote.upload(&self.store, key, out) {
+                self.remote_fault(remote, &fault);
+            }
+        }
+    }
+
+    fn remote_fault(&self, remote: &remote::Remote, fault: &remote::Fault) {
+        if remote.switch_off() {
+            self.sink.event(&Event::RemoteUnavailable {
+                message: format!(
+                    "remote cache {}: {fault}; building locally without it",
+                    remote::display_url(&remote.config().url)
+                ),
+            });
+        }
     }
 
     fn save_record(&self, path: &std::path::Path, record: &ExplainRecord) {
@@ -501,6 +585,7 @@ fn ms(start: Instant) -> f64 {
 mod tests {
     use super::*;
     use std::sync::atomic::AtomicU32;
+    use std::sync::Mutex;
 
     static RUNS: AtomicU32 = AtomicU32::new(0);
 
@@ -558,6 +643,7 @@ mod tests {
             sink: &sink,
             cancel: Arc::new(AtomicBool::new(false)),
             dry_run: false,
+            remote: None,
         };
         let runs = || RUNS.load(Ordering::Relaxed);
         let a = engine.eval::<Square>("t", &X { x: 2.0 }, &()).unwrap();

@@ -39,6 +39,35 @@ pub enum Read_ {
     Corrupt,
 }
 
+/// What re-hashing an object in place found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Check {
+    Intact {
+        len: u64,
+    },
+    Missing,
+    /// The bytes did not hash to the object's name; the object was removed.
+    Corrupt,
+}
+
+/// What storing a downloaded object did.
+#[derive(Debug)]
+pub enum Incoming {
+    Stored {
+        len: u64,
+    },
+    /// The bytes hashed to something else: nothing was stored.
+    Mismatch {
+        got: Digest,
+        len: u64,
+    },
+    /// Reading the source failed (a dropped connection, a timeout): nothing was stored.
+    SourceFailed(io::Error),
+}
+
+/// Objects are copied through a buffer of this size (never held whole).
+const COPY_BUFFER: usize = 256 * 1024;
+
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("cache {path}: {source}")]
@@ -185,17 +214,115 @@ impl Store {
 
     /// Store an object; returns its digest. Existing intact objects are left alone.
     pub fn put(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
-        let digest = blake3::hash(bytes);
+        self.put_with(|w| w.write_all(bytes))
+    }
+
+    /// Store the object that `write` writes, hashed while it is written: the bytes go
+    /// through a buffer to a temporary file beside the objects and never exist whole in
+    /// memory. Returns the digest; an intact object of that digest is left alone.
+    pub fn put_with(
+        &self,
+        write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+    ) -> Result<Digest, StoreError> {
+        let (tmp, mut sink) = self.incoming()?;
+        let dir = self.root.join("cas");
+        write(&mut sink).map_err(io_err(&dir))?;
+        let (digest, _) = finish(sink).map_err(io_err(&dir))?;
+        self.commit(tmp, &digest)?;
+        Ok(digest)
+    }
+
+    /// Store the object read from `source` (a download) only if its bytes hash to
+    /// `expected`. Nothing is stored when the source fails or the bytes are wrong.
+    pub fn put_verified(
+        &self,
+        source: &mut dyn Read,
+        expected: &Digest,
+    ) -> Result<Incoming, StoreError> {
+        let (tmp, mut sink) = self.incoming()?;
+        let dir = self.root.join("cas");
+        let mut buf = vec![0u8; COPY_BUFFER];
+        loop {
+            let n = match source.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => n,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Ok(Incoming::SourceFailed(e)),
+            };
+            sink.write_all(&buf[..n]).map_err(io_err(&dir))?;
+        }
+        let (digest, len) = finish(sink).map_err(io_err(&dir))?;
+        if digest != *expected {
+            return Ok(Incoming::Mismatch { got: digest, len });
+        }
+        self.commit(tmp, &digest)?;
+        Ok(Incoming::Stored { len })
+    }
+
+    /// A temporary file in `cas/` (same file system as the objects, so the final rename is
+    /// atomic) and a buffered, hashing writer into it.
+    fn incoming(&self) -> Result<(tempfile::TempPath, Incomer), StoreError> {
+        let dir = self.root.join("cas");
+        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        let tmp = tempfile::Builder::new()
+            .prefix(".tmp-")
+            .tempfile_in(&dir)
+            .map_err(io_err(&dir))?;
+        let (file, path) = tmp.into_parts();
+        let sink = io::BufWriter::with_capacity(COPY_BUFFER, Hashing::new(file));
+        Ok((path, sink))
+    }
+
+    /// Move a written, fsynced temporary object to its name, unless an intact object is
+    /// already there.
+    fn commit(&self, tmp: tempfile::TempPath, digest: &Digest) -> Result<(), StoreError> {
         let path = self.sharded("cas", &digest.to_hex());
-        if path.exists() {
-            if let Ok(existing) = fs::read(&path) {
-                if blake3::hash(&existing) == digest {
-                    return Ok(digest);
+        if matches!(hash_file(&path), Ok(Some((d, _))) if d == *digest) {
+            return Ok(());
+        }
+        let dir = path.parent().expect("sharded path has a parent");
+        fs::create_dir_all(dir).map_err(io_err(dir))?;
+        tmp.persist(&path).map_err(|e| io_err(&path)(e.error))?;
+        Ok(())
+    }
+
+    /// Re-hash an object without holding it (a cache hit whose value may never be needed):
+    /// its length when intact; a corrupt object is removed.
+    pub fn check(&self, digest: &Digest) -> Result<Check, StoreError> {
+        let path = self.sharded("cas", &digest.to_hex());
+        match hash_file(&path).map_err(io_err(&path))? {
+            None => Ok(Check::Missing),
+            Some((d, len)) if d == *digest => {
+                if let Ok(f) = File::open(&path) {
+                    let _ = f.set_modified(SystemTime::now());
                 }
+                Ok(Check::Intact { len })
+            }
+            Some(_) => {
+                let _ = fs::remove_file(&path);
+                Ok(Check::Corrupt)
             }
         }
-        self.write_atomic(&path, bytes)?;
-        Ok(digest)
+    }
+
+    /// Open an object to stream it out (an upload). The reader re-hashes as it goes and
+    /// fails before its last bytes if they do not match the name, so a damaged object is
+    /// never sent whole. `None` when the object is missing.
+    pub fn open_object(&self, digest: &Digest) -> Result<Option<ObjectReader>, StoreError> {
+        let path = self.sharded("cas", &digest.to_hex());
+        let file = match File::open(&path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(io_err(&path)(e)),
+        };
+        let len = file.metadata().map_err(io_err(&path))?.len();
+        Ok(Some(ObjectReader {
+            file,
+            hasher: blake3::Hasher::new(),
+            expected: *digest,
+            len,
+            read: 0,
+        }))
     }
 
     /// Read an object and check its hash.
@@ -286,6 +413,97 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;
     Ok(())
+}
+
+/// A writer that hashes (blake3) and counts what passes through it.
+pub struct Hashing<W> {
+    inner: W,
+    hasher: blake3::Hasher,
+    len: u64,
+}
+
+impl<W: Write> Hashing<W> {
+    pub fn new(inner: W) -> Self {
+        Hashing {
+            inner,
+            hasher: blake3::Hasher::new(),
+            len: 0,
+        }
+    }
+}
+
+impl<W: Write> Write for Hashing<W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.len += n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+type Incomer = io::BufWriter<Hashing<File>>;
+
+/// Flush and fsync an incoming object; its digest and length.
+fn finish(sink: Incomer) -> io::Result<(Digest, u64)> {
+    let hashing = sink.into_inner().map_err(|e| e.into_error())?;
+    hashing.inner.sync_all()?;
+    Ok((hashing.hasher.finalize(), hashing.len))
+}
+
+/// The blake3 digest and length of a file, read through a buffer; `None` when missing.
+fn hash_file(path: &Path) -> io::Result<Option<(Digest, u64)>> {
+    let mut file = match File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let mut hashing = Hashing::new(io::sink());
+    io::copy(
+        &mut io::BufReader::with_capacity(COPY_BUFFER, &mut file),
+        &mut hashing,
+    )?;
+    Ok(Some((hashing.hasher.finalize(), hashing.len)))
+}
+
+/// An object being streamed out of the store, re-hashed as it is read (see
+/// [`Store::open_object`]).
+pub struct ObjectReader {
+    file: File,
+    hasher: blake3::Hasher,
+    expected: Digest,
+    len: u64,
+    read: u64,
+}
+
+impl ObjectReader {
+    /// The object's length in bytes (for a `Content-Length`).
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl Read for ObjectReader {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.file.read(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.read += n as u64;
+        let at_end = n == 0 || self.read >= self.len;
+        if at_end && (self.read != self.len || self.hasher.finalize() != self.expected) {
+            // Withhold the last bytes: the receiver sees a short body, never a whole wrong one.
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("cache object {} changed while it was read", self.expected),
+            ));
+        }
+        Ok(n)
+    }
 }
 
 /// What `glint cache verify` found.
@@ -381,6 +599,62 @@ mod tests {
         fs::write(&path, bytes).unwrap();
         assert!(matches!(store.get(&d).unwrap(), Read_::Corrupt));
         assert!(matches!(store.get(&d).unwrap(), Read_::Missing));
+    }
+
+    #[test]
+    fn streamed_objects_are_hashed_while_written_and_checked_before_use() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path()).unwrap();
+        // Larger than the copy buffer, written in odd-sized pieces.
+        let big: Vec<u8> = (0..COPY_BUFFER * 3 + 17)
+            .map(|i| (i * 31 % 251) as u8)
+            .collect();
+        let d = store
+            .put_with(|w| big.chunks(1000).try_for_each(|c| w.write_all(c)))
+            .unwrap();
+        assert_eq!(d, blake3::hash(&big));
+        assert_eq!(
+            store.check(&d).unwrap(),
+            Check::Intact {
+                len: big.len() as u64
+            }
+        );
+        // A download is stored only under the name its bytes hash to.
+        let other = blake3::hash(b"other");
+        let r = store.put_verified(&mut &big[..], &other).unwrap();
+        assert!(matches!(r, Incoming::Mismatch { got, .. } if got == d));
+        assert_eq!(store.check(&other).unwrap(), Check::Missing);
+        let r = store.put_verified(&mut &b"other"[..], &other).unwrap();
+        assert!(matches!(r, Incoming::Stored { len: 5 }));
+        // Streaming out re-hashes: a damaged object fails before its last bytes.
+        let mut out = Vec::new();
+        store
+            .open_object(&d)
+            .unwrap()
+            .unwrap()
+            .read_to_end(&mut out)
+            .unwrap();
+        assert_eq!(out, big);
+        let path = store.sharded("cas", &d.to_hex());
+        let mut bad = big.clone();
+        bad[COPY_BUFFER + 5] ^= 1;
+        fs::write(&path, &bad).unwrap();
+        let mut sent = Vec::new();
+        let err = store
+            .open_object(&d)
+            .unwrap()
+            .unwrap()
+            .read_to_end(&mut sent);
+        assert!(err.is_err() && sent.len() < big.len());
+        assert_eq!(store.check(&d).unwrap(), Check::Corrupt);
+        assert_eq!(store.check(&d).unwrap(), Check::Missing);
+        // No temporary files are left beside the objects.
+        let tmp = fs::read_dir(dir.path().join("cas"))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(".tmp-"))
+            .count();
+        assert_eq!(tmp, 0);
     }
 
     #[test]

@@ -82,6 +82,7 @@ pub fn export_sim(
         sink: &Quiet,
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: false,
+        remote: None,
     };
     let mut out = Vec::new();
     for tile in &project.tiles {

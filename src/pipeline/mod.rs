@@ -280,6 +280,7 @@ pub fn graph_dot(
         sink: &sink,
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: true,
+        remote: None,
     };
     for tile in &project.tiles {
         // A dry run stops each branch at its first stage without a cached answer.

@@ -256,3 +256,124 @@ pub fn parabolic_half_slope(x: f64, y: f64, extent_deg: f64) -> [f64; 2] {
     let rho = 2.0 * mu / (1.0 - mu * mu);
     [-rho / mu * mx, -rho / mu * my]
 }
+
+/// A real HTTP cache server for the remote-cache tests: Debian's nginx with WebDAV `PUT`
+/// (`dav_methods PUT; create_full_put_path on;`) on a temporary root, on 127.0.0.1 at a free
+/// port, in the foreground as one process, so killing it kills the server.
+pub struct Nginx {
+    /// `http://127.0.0.1:PORT`.
+    pub url: String,
+    /// What the server serves: `ac/<key>` and `cas/<digest>` files.
+    pub root: PathBuf,
+    dir: tempfile::TempDir,
+    child: Option<std::process::Child>,
+}
+
+impl Nginx {
+    /// The nginx binary, if installed (`.ci/run` installs Debian's `nginx`).
+    pub fn binary() -> Option<PathBuf> {
+        ["/usr/sbin/nginx", "/usr/bin/nginx", "/usr/local/sbin/nginx"]
+            .iter()
+            .map(PathBuf::from)
+            .find(|p| p.exists())
+    }
+
+    /// Start a server, or `None` (with a message saying the test is skipped) when nginx is
+    /// not installed.
+    pub fn start(test: &str) -> Option<Nginx> {
+        let Some(bin) = Self::binary() else {
+            eprintln!("SKIPPED {test}: nginx is not installed (apt-get install nginx)");
+            return None;
+        };
+        for _ in 0..5 {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .expect("a free port")
+                .port();
+            let dir = tempfile::tempdir().expect("tempdir");
+            let p = dir.path();
+            let root = p.join("root");
+            std::fs::create_dir_all(&root).unwrap();
+            let conf = format!(
+                "daemon off;\nmaster_process off;\npid {p}/nginx.pid;\nerror_log {p}/error.log;\n\
+                 events {{ worker_connections 64; }}\n\
+                 http {{\n  access_log {p}/access.log;\n  client_body_temp_path {p}/body;\n  \
+                 proxy_temp_path {p}/proxy;\n  fastcgi_temp_path {p}/fastcgi;\n  \
+                 uwsgi_temp_path {p}/uwsgi;\n  scgi_temp_path {p}/scgi;\n  \
+                 server {{\n    listen 127.0.0.1:{port};\n    root {root};\n    \
+                 client_max_body_size 0;\n    location / {{\n      dav_methods PUT;\n      \
+                 create_full_put_path on;\n      dav_access user:rw;\n    }}\n  }}\n}}\n",
+                p = p.display(),
+                root = root.display(),
+            );
+            std::fs::write(p.join("nginx.conf"), conf).unwrap();
+            let child = Command::new(&bin)
+                .arg("-p")
+                .arg(p)
+                .arg("-e")
+                .arg(p.join("error.log"))
+                .arg("-c")
+                .arg(p.join("nginx.conf"))
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null())
+                .spawn()
+                .expect("start nginx");
+            let mut server = Nginx {
+                url: format!("http://127.0.0.1:{port}"),
+                root,
+                dir,
+                child: Some(child),
+            };
+            let t0 = std::time::Instant::now();
+            while t0.elapsed() < std::time::Duration::from_secs(5) {
+                if let Some(c) = server.child.as_mut() {
+                    if c.try_wait().ok().flatten().is_some() {
+                        break; // exited: port taken meanwhile, or a bad config
+                    }
+                }
+                if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                    return Some(server);
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            eprintln!(
+                "nginx did not come up: {}",
+                std::fs::read_to_string(server.dir.path().join("error.log")).unwrap_or_default()
+            );
+        }
+        panic!("nginx is installed but would not start");
+    }
+
+    /// Stop the server at once (SIGKILL).
+    pub fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// The access log: one line per request (`"PUT /cas/… HTTP/1.1" 201 …`).
+    pub fn access_log(&self) -> String {
+        std::fs::read_to_string(self.dir.path().join("access.log")).unwrap_or_default()
+    }
+
+    /// How many requests of `method` reached the server.
+    pub fn requests(&self, method: &str) -> usize {
+        let needle = format!("\"{method} ");
+        self.access_log()
+            .lines()
+            .filter(|l| l.contains(&needle))
+            .count()
+    }
+
+    /// Files the server holds below `kind` (`ac` or `cas`), name → bytes.
+    pub fn objects(&self, kind: &str) -> BTreeMap<String, Vec<u8>> {
+        tree(&self.root.join(kind))
+    }
+}
+
+impl Drop for Nginx {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}

@@ -233,6 +233,7 @@ fn a_crate_version_change_reruns_every_stage_whose_output_carries_it() {
         sink: &sink,
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: false,
+        remote: None,
     };
     // stage → (status, output) of a build that prints `version`.
     let build = |version: &str| -> BTreeMap<String, (Status, Digest)> {

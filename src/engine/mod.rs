@@ -388,7 +388,7 @@ impl Engine<'_> {
         if self.dry_run {
             return Err(fail(StageError::Stale));
         }
-        if let Some(out) = self.from_remote(tile, S::NAME, &key) {
+        if let Some(out) = self.fetch_remote(tile, S::NAME, &key) {
             self.store
                 .set_action(&key, &out)
                 .map_err(|e| fail(StageError::Failed(e.to_string())))?;
@@ -437,7 +437,7 @@ impl Engine<'_> {
         self.store
             .set_action(&key, &out)
             .map_err(|e| fail(StageError::Failed(e.to_string())))?;
-        self.to_remote(&key, &out);
+        self.share_remote(&key, &out);
         self.save_record(&explain_path, &record);
         self.sink
             .event(&stage_event(Status::Built, Source::Local, &out, explain));
@@ -453,7 +453,7 @@ impl Engine<'_> {
     /// A local miss asks the remote: its action entry, then the object it names, downloaded
     /// into the local store and re-hashed there. `None` is a miss (a fault, reported once,
     /// is a miss too).
-    fn from_remote(&self, tile: &str, stage: &str, key: &Digest) -> Option<Digest> {
+    fn fetch_remote(&self, tile: &str, stage: &str, key: &Digest) -> Option<Digest> {
         let remote = self.remote.filter(|r| r.usable())?;
         let result = remote.action(key).and_then(|entry| match entry {
             None => Ok(None),
@@ -482,7 +482,7 @@ impl Engine<'_> {
     }
 
     /// Share a built output: the object first, then the action entry naming it.
-    fn to_remote(&self, key: &Digest, out: &Digest) {
+    fn share_remote(&self, key: &Digest, out: &Digest) {
         if let Some(remote) = self.remote.filter(|r| r.writable()) {
             if let Err(fault) = remote.upload(&self.store, key, out) {
                 self.remote_fault(remote, &fault);

@@ -18,8 +18,7 @@ use std::io::Read;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use super::store::{Incoming, Store, StoreError};
-use super::Digest;
+use super::store::{Digest, Incoming, Store, StoreError};
 
 /// Where the shared cache is and how to talk to it. Comes from the command line and the
 /// environment only: a project file must not choose where a build uploads.

@@ -14,9 +14,11 @@
 //! finished by exhaustive greedy descent. From a random start the same budget reaches
 //! about 1.5× higher E and twice the valleys.
 
+mod best;
 mod energy;
 
 pub use energy::{delta_energy, delta_energy_lines, energies, ArrangeState, Energies, Weights};
+use best::{BestTracker, Move};
 use energy::{delta_lines, delta_parts};
 
 use crate::types::{Cancelled, Progress, Samples, SlopeField, TracePoint};
@@ -24,7 +26,9 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
+use rayon::prelude::*;
 use std::num::NonZeroUsize;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Annealing schedule. Temperatures are *relative*: multiples of the mean |ΔE| of random
 /// swaps on the starting arrangement, so one default fits any grid size and slope spread
@@ -32,7 +36,7 @@ use std::num::NonZeroUsize;
 /// `sorted_start`) and anneals cold; restarts differ in their random proposals.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Schedule {
-    /// Proposals per restart = sweeps · w · h.
+    /// Proposals per restart = sweeps · w · h up to 900 facets (see [`Schedule::proposals`]).
     pub sweeps: u32,
     pub t_start: f64,
     pub t_end: f64,
@@ -107,8 +111,30 @@ fn sorted_start(base: &SlopeField) -> Vec<u32> {
     id_at
 }
 
-/// Fraction of proposals that swap two whole rows or columns.
+/// Fraction of proposals that swap two whole rows or columns, on grids up to 30 facets a
+/// side; see [`line_move_fraction`].
 const LINE_MOVE_FRACTION: f64 = 0.02;
+
+/// A line move costs O(side) against O(1) for a swap, so on larger grids the fraction falls
+/// as 30/side: the facets moved per proposal (and the share of time) stay what they were on
+/// the 30×30 tile it was tuned on, instead of line moves taking over a 300×300 run.
+fn line_move_fraction(w: usize, h: usize) -> f64 {
+    LINE_MOVE_FRACTION * (30.0 / w.max(h) as f64).min(1.0)
+}
+
+impl Schedule {
+    /// Proposals of one restart on an n-facet grid: `sweeps · n · sweep_scale`, where the
+    /// scale is 1 up to 900 facets and (900/n)^SWEEP_EXPONENT above.
+    pub fn proposals(&self, n: usize) -> u64 {
+        let scale = (TUNED_FACETS / n.max(1) as f64).min(1.0).powf(SWEEP_EXPONENT);
+        (self.sweeps as f64 * n as f64 * scale).round() as u64
+    }
+}
+
+/// The grid size the default schedule was tuned on (the 30×30 spiral).
+const TUNED_FACETS: f64 = 900.0;
+/// How the sweeps fall above 900 facets (see `scaling_quality` for the measurements).
+const SWEEP_EXPONENT: f64 = 0.0;
 
 /// Result of [`anneal`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -130,7 +156,7 @@ fn slope_neighbours(field: &SlopeField, k: usize) -> Vec<Vec<u32>> {
     let pts: Vec<[f64; 2]> = (0..n).map(|i| [field.p[i], field.q[i]]).collect();
     let tree: ImmutableKdTree<f64, 2> = ImmutableKdTree::new_from_slice(&pts);
     let qty = NonZeroUsize::new((k + 1).min(n).max(1)).expect("max(1) > 0");
-    pts.iter()
+    pts.par_iter()
         .enumerate()
         .map(|(i, x)| {
             tree.nearest_n::<SquaredEuclidean>(x, qty)
@@ -190,20 +216,25 @@ pub fn anneal(
     }
     // Sample identity = index in `base`; neighbour lists are over identities.
     let nbrs = slope_neighbours(&base, 12);
-    let total_work = restarts as f64 + if schedule.polish { 0.2 } else { 0.0 };
+    // The restarts are independent (own seeded streams from the same start), so they run in
+    // parallel; collected in restart order and compared in that order, the winner is the
+    // same for any number of threads.
+    let shared = SharedProgress {
+        progress,
+        done: (0..restarts).map(|_| AtomicU64::new(0)).collect(),
+        total: (restarts as f64 * schedule.proposals(n) as f64).max(1.0),
+        anneal_share: if schedule.polish { 0.85 } else { 1.0 },
+    };
+    let runs: Vec<Result<Run, Cancelled>> = (0..restarts)
+        .into_par_iter()
+        .map(|r| {
+            let rseed = seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(r as u64 + 1));
+            anneal_once(&base, &nbrs, weights, schedule, rseed, &shared, r as usize)
+        })
+        .collect();
     let mut best: Option<Run> = None;
-    for r in 0..restarts {
-        let rseed = seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(r as u64 + 1));
-        let run = anneal_once(
-            &base,
-            &nbrs,
-            weights,
-            schedule,
-            rseed,
-            progress,
-            r as f64 / total_work,
-            1.0 / total_work,
-        )?;
+    for run in runs {
+        let run = run?;
         if best.as_ref().is_none_or(|b| run.e < b.e) {
             best = Some(run);
         }
@@ -224,16 +255,35 @@ pub fn anneal(
     })
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Progress of restarts running side by side: each publishes its proposal count, and the
+/// reported fraction is their sum over the total.
+struct SharedProgress<'a, 'p> {
+    progress: &'a Progress<'p>,
+    done: Vec<AtomicU64>,
+    total: f64,
+    anneal_share: f64,
+}
+
+impl SharedProgress<'_, '_> {
+    fn tick(&self, restart: usize, proposals: u64) -> Result<(), Cancelled> {
+        if self.progress.cancelled() {
+            return Err(Cancelled);
+        }
+        self.done[restart].store(proposals, Ordering::Relaxed);
+        let sum: u64 = self.done.iter().map(|d| d.load(Ordering::Relaxed)).sum();
+        (self.progress.report)(self.anneal_share * (sum as f64 / self.total).min(1.0));
+        Ok(())
+    }
+}
+
 fn anneal_once(
     base: &SlopeField,
     nbrs: &[Vec<u32>],
     weights: &Weights,
     schedule: &Schedule,
     seed: u64,
-    progress: &Progress,
-    frac0: f64,
-    frac_span: f64,
+    shared: &SharedProgress,
+    restart: usize,
 ) -> Result<Run, Cancelled> {
     let n = base.w * base.h;
     let mut rng = Pcg64::seed_from_u64(seed);
@@ -263,7 +313,7 @@ fn anneal_once(
         scale += delta_energy(&state, weights, a, b).abs();
     }
     scale = (scale / probes as f64).max(1e-300);
-    let total = schedule.sweeps as u64 * n as u64;
+    let total = schedule.proposals(n);
     let t0 = schedule.t_start * scale;
     let t1 = (schedule.t_end * scale).min(t0);
     let cool = if total > 0 {
@@ -281,17 +331,16 @@ fn anneal_once(
     });
     let bias = schedule.neighbour_bias.clamp(0.0, 1.0);
     let (ww, hh) = (base.w, base.h);
-    let line_frac = LINE_MOVE_FRACTION;
+    let line_frac = line_move_fraction(ww, hh);
     let mut accepted = 0u64;
     let mut drift = 0.0f64;
-    let mut best_e = e;
-    let mut best_field = state.field.clone();
+    let mut best = BestTracker::new(e, n);
+    // A full recomputation is O(n): check every max(1000, n) accepted moves, so the check
+    // stays O(1) amortised on large tiles (and is unchanged up to 1000 facets).
+    let drift_every = (n as u64).max(1000);
     for k in 0..total {
         if k % 4096 == 0 {
-            if progress.cancelled() {
-                return Err(Cancelled);
-            }
-            (progress.report)(frac0 + frac_span * k as f64 / total as f64);
+            shared.tick(restart, k)?;
         }
         if line_frac > 0.0 && rng.gen::<f64>() < line_frac {
             let rows = rng.gen::<bool>();
@@ -320,14 +369,16 @@ fn anneal_once(
                     v += dv;
                     accepted += 1;
                     if (cfg!(debug_assertions) || schedule.check_drift)
-                        && accepted.is_multiple_of(1000)
+                        && accepted.is_multiple_of(drift_every)
                     {
                         drift = drift.max(debug_drift(&state.field, weights, e, v));
                     }
-                    if e < best_e {
-                        best_e = e;
-                        best_field.clone_from(&state.field);
-                    }
+                    let mv = if rows {
+                        Move::Rows(la as u32, lb as u32)
+                    } else {
+                        Move::Cols(la as u32, lb as u32)
+                    };
+                    best.accepted(&state.field, mv, e);
                 }
             }
             t *= cool;
@@ -362,11 +413,9 @@ fn anneal_once(
                 e += de;
                 v += dv;
                 accepted += 1;
-                if e < best_e {
-                    best_e = e;
-                    best_field.clone_from(&state.field);
-                }
-                if (cfg!(debug_assertions) || schedule.check_drift) && accepted.is_multiple_of(1000)
+                best.accepted(&state.field, Move::Swap(a as u32, b as u32), e);
+                if (cfg!(debug_assertions) || schedule.check_drift)
+                    && accepted.is_multiple_of(drift_every)
                 {
                     drift = drift.max(debug_drift(&state.field, weights, e, v));
                 }
@@ -382,7 +431,7 @@ fn anneal_once(
         }
     }
     // Keep the lowest state visited (annealing may wander up at the end of a hot schedule).
-    let state = ArrangeState::new(best_field);
+    let state = ArrangeState::new(best.into_best(state.field));
     let en = energies(&state.field, weights);
     Ok(Run {
         state,
@@ -627,5 +676,45 @@ mod tests {
             f_time / d_time
         );
         assert!(f_time / d_time >= 50.0);
+    }
+
+    /// Per-facet quality of the spiral design against grid size and sweeps (issue 14):
+    /// `cargo test --release --lib scaling_quality -- --ignored --nocapture`
+    /// (GLINT_SCALE_SIDES="30,100" and GLINT_SCALE_SWEEPS="7000,2000" to choose).
+    #[test]
+    #[ignore]
+    fn scaling_quality() {
+        use crate::design::integrate::{integrate, surface_metrics, IntegrateMethod};
+        use crate::design::sample::{fixtures::spiral, sample, SampleParams};
+        let list = |var: &str, default: &str| -> Vec<usize> {
+            std::env::var(var)
+                .unwrap_or(default.into())
+                .split(',')
+                .filter_map(|x| x.trim().parse().ok())
+                .collect()
+        };
+        let mfd = spiral(256);
+        for side in list("GLINT_SCALE_SIDES", "30,100") {
+            let s = sample(&mfd, side * side, &SampleParams::default(), 1)
+                .unwrap()
+                .samples;
+            for sweeps in list("GLINT_SCALE_SWEEPS", "7000,2000,700") {
+                let sc = Schedule {
+                    sweeps: sweeps as u32,
+                    ..Schedule::default()
+                };
+                let t = std::time::Instant::now();
+                let a = no_progress(|p| anneal(&s, side, side, &Weights::default(), &sc, 1, p))
+                    .unwrap();
+                let secs = t.elapsed().as_secs_f64();
+                let sm = surface_metrics(&integrate(&a.field, 1.0, IntegrateMethod::default()));
+                println!(
+                    "{side}×{side} sweeps {sweeps}: {secs:.1} s, {} proposals, A_v {:.4}, V per edge {:.4}",
+                    a.proposals,
+                    sm.a_v,
+                    sm.v_count as f64 / (2 * side * side) as f64
+                );
+            }
+        }
     }
 }

@@ -306,7 +306,8 @@ inputs! {
 
 impl Stage for ArrangeStage {
     const NAME: &'static str = "arrange";
-    const VERSION: u32 = 1;
+    // 2: row/column moves fall as 30/side on grids wider than 30 facets (issue 14).
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -363,8 +364,11 @@ impl Stage for IntegrateStage {
         let a = i.arrange.value()?;
         let s = *p.facet_size_mm;
         let method = integrate::IntegrateMethod::from(*p.method);
-        let facets = integrate::integrate(&a.annealed.field, s, method);
-        let random = integrate::integrate(&a.random, s, method);
+        // Independent solves: side by side on two cores (each is deterministic alone).
+        let (facets, random) = rayon::join(
+            || integrate::integrate(&a.annealed.field, s, method),
+            || integrate::integrate(&a.random, s, method),
+        );
         Ok(Integrated {
             metrics: integrate::surface_metrics(&facets),
             random_metrics: integrate::surface_metrics(&random),

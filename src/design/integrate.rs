@@ -270,16 +270,24 @@ fn weighted_cg(
     let up = |i: usize| (i + w) % n;
     // Normal equations A z = b: each edge (i → j, weight ω, target g) adds ω(z_j − z_i) to
     // (Az)_j and subtracts it from (Az)_i; b gets +ωg at j and −ωg at i. A is PSD.
+    // Row by row with the wrap taken out of the inner loop (no division per edge): the
+    // same edges in the same order as `for i in 0..n`, so the same sums to the last bit.
     let apply = |v: &[f64], out: &mut [f64]| {
         out.iter_mut().for_each(|o| *o = 0.0);
-        for i in 0..n {
-            let (r, u) = (right(i), up(i));
-            let dx = wx[i] * (v[r] - v[i]);
-            out[r] += dx;
-            out[i] -= dx;
-            let dy = wy[i] * (v[u] - v[i]);
-            out[u] += dy;
-            out[i] -= dy;
+        for y in 0..h {
+            let row = y * w;
+            let up_row = if y + 1 == h { 0 } else { row + w };
+            for x in 0..w {
+                let i = row + x;
+                let r = if x + 1 == w { row } else { i + 1 };
+                let u = up_row + x;
+                let dx = wx[i] * (v[r] - v[i]);
+                out[r] += dx;
+                out[i] -= dx;
+                let dy = wy[i] * (v[u] - v[i]);
+                out[u] += dy;
+                out[i] -= dy;
+            }
         }
     };
     let mut b = vec![0.0; n];

@@ -11,6 +11,7 @@
 
 use crate::types::{Samples, SlopeGrid};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use std::num::NonZeroUsize;
@@ -307,12 +308,22 @@ fn ccvt(mfd: &SlopeGrid, n: usize, iterations: u32, rng: &mut Pcg64) -> Vec<[f64
     for _ in 0..iterations {
         let tree: ImmutableKdTree<f64, 2> = ImmutableKdTree::new_from_slice(&sites);
         let qty = NonZeroUsize::new(k_nb + 1).expect("k_nb + 1 > 0");
+        // The sites stay put until the end of the iteration, so every site's neighbours can
+        // be found up front, in parallel (same lists, in the same order, as one by one).
+        let neighbours: Vec<Vec<u32>> = sites
+            .par_iter()
+            .map(|s| {
+                tree.nearest_n::<SquaredEuclidean>(s, qty)
+                    .into_iter()
+                    .map(|nn| nn.item as u32)
+                    .collect()
+            })
+            .collect();
         let mut now_changed = vec![false; n];
         let mut swaps = 0usize;
         for i in 0..n {
-            let nb = tree.nearest_n::<SquaredEuclidean>(&sites[i], qty);
-            for nn in nb {
-                let j = nn.item as usize;
+            for &j in &neighbours[i] {
+                let j = j as usize;
                 if j == i || !(changed[i] || changed[j]) {
                     continue;
                 }
@@ -327,6 +338,12 @@ fn ccvt(mfd: &SlopeGrid, n: usize, iterations: u32, rng: &mut Pcg64) -> Vec<[f64
                 for (pos, &p) in owned[j].iter().enumerate() {
                     let x = pts[p as usize];
                     gj.push((d2(x, sj) - d2(x, si), pos));
+                }
+                // Most pairs have nothing to exchange once the sites settle: then even the
+                // two best gains do not add up, and the sorts below would find no swap.
+                let best = |g: &[(f64, usize)]| g.iter().map(|x| x.0).fold(f64::MIN, f64::max);
+                if best(&gi) + best(&gj) <= 1e-15 {
+                    continue;
                 }
                 let by_gain =
                     |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));

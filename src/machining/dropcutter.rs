@@ -21,6 +21,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+mod blocks;
+
 /// What a pass is for.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum PassKind {
@@ -268,6 +270,7 @@ struct FacetData {
 /// Drop-cutter engine for one field and one tool (precomputed, shareable across threads).
 pub(crate) struct Dropper {
     facets: Vec<FacetData>,
+    blocks: blocks::BlockMax,
     w: usize,
     h: usize,
     s: f64,
@@ -305,8 +308,9 @@ impl Dropper {
                     f_off: cutter.f(d),
                 }
             })
-            .collect();
+            .collect::<Vec<_>>();
         Ok(Dropper {
+            blocks: blocks::BlockMax::new(&facets, field.w, field.h),
             facets,
             w: field.w,
             h: field.h,
@@ -391,33 +395,6 @@ impl Dropper {
             }
         }
         out
-    }
-
-    /// Lowest tip z (design frame) at tool axis (cx, cy).
-    #[inline]
-    pub fn drop_at(&self, cx: f64, cy: f64) -> f64 {
-        let mut best = self.design_height(cx, cy);
-        let rs = self.cutter.radius_for_depth(self.top - best) + 1e-9;
-        let s = self.s;
-        let ix0 = ((cx - rs) / s).floor() as i64;
-        let ix1 = ((cx + rs) / s).floor() as i64;
-        let iy0 = ((cy - rs) / s).floor() as i64;
-        let iy1 = ((cy + rs) / s).floor() as i64;
-        for iy in iy0..=iy1 {
-            let jy = iy.rem_euclid(self.h as i64);
-            let ly = cy - (iy - jy) as f64 * s;
-            let row = jy as usize * self.w;
-            for ix in ix0..=ix1 {
-                let jx = ix.rem_euclid(self.w as i64);
-                let lx = cx - (ix - jx) as f64 * s;
-                let fd = &self.facets[row + jx as usize];
-                let t = self.touch(fd, lx, ly, best);
-                if t > best {
-                    best = t;
-                }
-            }
-        }
-        best
     }
 }
 

@@ -6,7 +6,11 @@
 //! - `sampling`: sliced W1 of CCVT vs importance sampling at N = 400, mean over 10 seeds;
 //! - `dropcutter`: tool positions per second on the spiral tile (goal: > 1,000,000 on 2 cores);
 //! - `raytrace`: rays per second on the spiral tile, up to 4 bounces;
-//! - `watch`: time from saving a feed edit to updated G-code under `glint watch`.
+//! - `watch`: time from saving a feed edit to updated G-code under `glint watch`;
+//! - `scale` (only when named: it takes minutes): the spiral at 300×300 facets against the
+//!   30×30 one, cold builds in child processes, with peak RSS and per-facet quality.
+
+mod scale;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -63,21 +67,29 @@ pub fn run(quick: bool, only: &[String]) -> Res<()> {
         bench_warm()?;
     }
     let project = project::load(&spiral_path()).map_err(|e| e.to_string())?;
-    let design = Design::of(&project)?;
+    let needs_design = ["anneal", "dropcutter", "raytrace"].iter().any(|b| want(b));
+    let design = if needs_design {
+        Some(Design::of(&project)?)
+    } else {
+        None
+    };
     if want("anneal") {
-        bench_anneal(&design, quick);
+        bench_anneal(design.as_ref().expect("computed above"), quick);
     }
     if want("sampling") {
         bench_sampling(quick)?;
     }
     if want("dropcutter") {
-        bench_dropcutter(&project, &design, quick)?;
+        bench_dropcutter(&project, design.as_ref().expect("computed above"), quick)?;
     }
     if want("raytrace") {
-        bench_raytrace(&design, quick)?;
+        bench_raytrace(design.as_ref().expect("computed above"), quick)?;
     }
     if want("watch") {
         bench_watch(quick)?;
+    }
+    if only.iter().any(|o| o == "scale") {
+        scale::bench_scale(quick)?;
     }
     Ok(())
 }

@@ -121,7 +121,8 @@ enum Command {
         /// Fewer repetitions (for CI).
         #[arg(long)]
         quick: bool,
-        /// Only the named benchmarks (warm, anneal, sampling, dropcutter, raytrace, watch).
+        /// Only the named benchmarks (warm, anneal, sampling, dropcutter, raytrace, watch;
+        /// `scale`, the 300×300 spiral against the 30×30 one, runs only when named).
         only: Vec<String>,
     },
 }

@@ -73,7 +73,10 @@ fn resized(text: &str, n: usize, size: f64) -> Res<String> {
 /// tile's figures from its report.json.
 fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
     let stem = project.file_stem().and_then(|s| s.to_str()).unwrap_or("p");
-    let (out, cache) = (root.join(format!("out-{stem}")), root.join(format!("cache-{stem}")));
+    let (out, cache) = (
+        root.join(format!("out-{stem}")),
+        root.join(format!("cache-{stem}")),
+    );
     let start = Instant::now();
     let child = Command::new(std::env::current_exe()?)
         .arg("build")
@@ -87,7 +90,11 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
     let (status, usage) = wait_with_usage(child.id() as libc::pid_t)?;
     let wall_s = start.elapsed().as_secs_f64();
     if status != 0 {
-        return Err(format!("`glint build {}` failed (status {status})", project.display()).into());
+        return Err(format!(
+            "`glint build {}` failed (status {status})",
+            project.display()
+        )
+        .into());
     }
     let report_path = std::fs::read_dir(&out)?
         .flatten()
@@ -107,7 +114,10 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
         // Linux reports ru_maxrss in KiB.
         peak_rss_bytes: usage.ru_maxrss.max(0) as u64 * 1024,
         a_v: m["A_v"].as_f64().ok_or("report.json: metrics.A_v")?,
-        v_per_edge: m["V_count"].as_f64().ok_or("report.json: metrics.V_count")? / edges,
+        v_per_edge: m["V_count"]
+            .as_f64()
+            .ok_or("report.json: metrics.V_count")?
+            / edges,
     })
 }
 

@@ -11,9 +11,9 @@
 
 use crate::types::{Samples, SlopeGrid};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use rayon::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
+use rayon::prelude::*;
 use std::num::NonZeroUsize;
 
 /// Sampling algorithm.

@@ -17,8 +17,8 @@
 mod best;
 mod energy;
 
-pub use energy::{delta_energy, delta_energy_lines, energies, ArrangeState, Energies, Weights};
 use best::{BestTracker, Move};
+pub use energy::{delta_energy, delta_energy_lines, energies, ArrangeState, Energies, Weights};
 use energy::{delta_lines, delta_parts};
 
 use crate::types::{Cancelled, Progress, Samples, SlopeField, TracePoint};
@@ -126,7 +126,9 @@ impl Schedule {
     /// Proposals of one restart on an n-facet grid: `sweeps · n · sweep_scale`, where the
     /// scale is 1 up to 900 facets and (900/n)^SWEEP_EXPONENT above.
     pub fn proposals(&self, n: usize) -> u64 {
-        let scale = (TUNED_FACETS / n.max(1) as f64).min(1.0).powf(SWEEP_EXPONENT);
+        let scale = (TUNED_FACETS / n.max(1) as f64)
+            .min(1.0)
+            .powf(SWEEP_EXPONENT);
         (self.sweeps as f64 * n as f64 * scale).round() as u64
     }
 }

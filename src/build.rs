@@ -49,6 +49,9 @@ pub struct TileResult {
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub warnings: Vec<String>,
     pub out_dir: PathBuf,
+    /// A setting the design could not meet, placed in the project file (exit 2).
+    #[serde(skip)]
+    pub setting_error: Option<crate::project::Diagnostic>,
 }
 
 /// What a build did.
@@ -182,6 +185,7 @@ pub fn build(
                     figures: products.figures,
                     warnings: products.warnings,
                     out_dir: dir,
+                    setting_error: None,
                 });
             }
             Err(f) => {
@@ -193,6 +197,12 @@ pub fn build(
                     figures: BTreeMap::new(),
                     warnings: Vec::new(),
                     out_dir: dir,
+                    setting_error: match &f.error {
+                        crate::engine::StageError::Setting { key, message } => {
+                            Some(project.diagnostic_at(key, message.clone()))
+                        }
+                        _ => None,
+                    },
                 });
             }
         }
@@ -255,6 +265,7 @@ fn earlier_result(out_dir: &Path, tile: &str) -> TileResult {
         figures: report.map(|r| r.key_figures()).unwrap_or_default(),
         warnings: Vec::new(),
         out_dir: dir,
+        setting_error: None,
     }
 }
 

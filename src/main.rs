@@ -370,7 +370,22 @@ fn cmd_build(args: &BuildArgs) -> ExitCode {
     match build::build(&project, &watch_options(args), sink.as_ref(), cancel) {
         Ok(summary) => {
             finish(&summary, json);
-            if summary.success {
+            // A setting the design cannot meet is the project's fault: say where (exit 2).
+            let settings: Vec<_> = summary
+                .tiles
+                .iter()
+                .filter_map(|t| t.setting_error.as_ref())
+                .collect();
+            for d in &settings {
+                if json {
+                    println!("{}", d.to_json());
+                } else {
+                    eprint!("{d}");
+                }
+            }
+            if !settings.is_empty() {
+                ExitCode::from(2)
+            } else if summary.success {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::from(1)

@@ -63,6 +63,10 @@ pub enum StageError {
     /// The stage's own failure (bad target image, unsafe machine settings, …).
     #[error("{0}")]
     Failed(String),
+    /// A project setting the design cannot meet (`key` is its project key, such as
+    /// `design.max_depth`): the project is at fault, so the CLI exits 2 pointing at it.
+    #[error("`{key}`: {message}")]
+    Setting { key: String, message: String },
     #[error("cancelled")]
     Cancelled,
     /// Dry run: the stage would have to run.

@@ -17,6 +17,8 @@ pub struct Arranged {
     pub random: SlopeField,
     pub random_energies: arrange::Energies,
     pub weights: arrange::Weights,
+    /// Domes per side of the ordered start (more than 1 to meet `max_depth`).
+    pub domes: u32,
 }
 
 /// Heights of the annealed arrangement, plus the random arrangement's for reference.

@@ -98,7 +98,11 @@ pub fn export_sim(
 /// The cross-check files of one tile.
 fn tile_files(engine: &Engine, cx: &TileContext) -> Result<NamedFiles, TileFailure> {
     let t = cx.tile.name.as_str();
-    let w = Wire { engine, cx };
+    let w = Wire {
+        engine,
+        cx,
+        label: t,
+    };
     let target = w.eval::<TargetStage>(())?;
     let deconvolve = w.eval::<DeconvolveStage>(DeconvolveIn { target: &target })?;
     let recenter = w.eval::<RecenterStage>(RecenterIn {

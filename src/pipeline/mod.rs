@@ -53,6 +53,7 @@ pub const GRAPH: &[Node] = &[
     Node::of::<SimulateStage>(),
     Node::of::<SimulateMilledStage>(),
     Node::of::<W1ToTargetStage>(),
+    Node::of::<ToolBlindStage>(),
     Node::of::<ImagesStage>(),
     Node::of::<ReportStage>(),
 ];
@@ -69,6 +70,9 @@ fn value<S: Stage>(tile: &str, a: &Artifact<S>) -> Result<Arc<S::Output>, TileFa
 struct Wire<'a> {
     engine: &'a Engine<'a>,
     cx: &'a TileContext<'a>,
+    /// The tile as events and explain records name it (`<tile>~tool-blind` for the
+    /// comparison's second chain).
+    label: &'a str,
 }
 
 impl Wire<'_> {
@@ -82,8 +86,75 @@ impl Wire<'_> {
             S::NAME
         );
         let params = S::Params::from_tile(self.cx);
-        self.engine.eval::<S>(&self.cx.tile.name, &params, &inputs)
+        self.eval_with::<S>(&params, inputs)
     }
+
+    fn eval_with<S: Stage>(
+        &self,
+        params: &S::Params,
+        inputs: S::Inputs<'_>,
+    ) -> Result<Artifact<S>, TileFailure> {
+        self.engine
+            .eval::<S>(self.label, params, &inputs)
+            .map_err(|f| TileFailure {
+                tile: self.cx.tile.name.clone(),
+                ..f
+            })
+    }
+}
+
+/// What one arrangement becomes: heights, the G-code and both simulations.
+struct Variant {
+    arrange: Artifact<ArrangeStage>,
+    integrate: Artifact<IntegrateStage>,
+    toolpath: Artifact<ToolpathStage>,
+    simulate: Artifact<SimulateStage>,
+    simulate_milled: Artifact<SimulateMilledStage>,
+}
+
+/// The comparison's tool-blind chain (issue 12): `arrange` with the tool-blind parameters
+/// on the same samples, and the stages the report's figures need after it.
+fn tool_blind_chain(
+    w: &Wire,
+    sample: &Artifact<SampleStage>,
+    reference: &Artifact<ReferenceStage>,
+) -> Result<Variant, TileFailure> {
+    let params = ArrangeParams::from_tile(w.cx).tool_blind();
+    let arrange = w.eval_with::<ArrangeStage>(&params, ArrangeIn { sample })?;
+    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
+    let (machining, simulate) = rayon::join(
+        || -> Result<_, TileFailure> {
+            let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
+                integrate: &integrate,
+            })?;
+            let toolpath = w.eval::<ToolpathStage>(ToolpathIn {
+                dropcutter: &dropcutter,
+                integrate: &integrate,
+            })?;
+            let milled = w.eval::<MilledStage>(MilledIn {
+                dropcutter: &dropcutter,
+            })?;
+            let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
+                milled: &milled,
+                reference,
+            })?;
+            Ok((toolpath, simulate_milled))
+        },
+        || {
+            w.eval::<SimulateStage>(SimulateIn {
+                integrate: &integrate,
+                reference,
+            })
+        },
+    );
+    let (toolpath, simulate_milled) = machining?;
+    Ok(Variant {
+        arrange,
+        integrate,
+        toolpath,
+        simulate: simulate?,
+        simulate_milled,
+    })
 }
 
 /// Build every stage of one tile.
@@ -103,7 +174,11 @@ pub fn build_tile(
 /// Build every stage of the tile `cx` describes.
 pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, TileFailure> {
     let t = cx.tile.name.as_str();
-    let w = Wire { engine, cx };
+    let w = Wire {
+        engine,
+        cx,
+        label: t,
+    };
 
     let target = w.eval::<TargetStage>(())?;
     let deconvolve = w.eval::<DeconvolveStage>(DeconvolveIn { target: &target })?;
@@ -188,6 +263,34 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate_milled: &simulate_milled,
     })?;
 
+    let blind_label = format!("{t}~tool-blind");
+    let blind = if cx.design().tool_aware {
+        let wb = Wire {
+            engine,
+            cx,
+            label: &blind_label,
+        };
+        Some(tool_blind_chain(&wb, &sample, &reference)?)
+    } else {
+        None
+    };
+    let tool_blind = w.eval::<ToolBlindStage>(match &blind {
+        Some(b) => ToolBlindIn {
+            arrange: &b.arrange,
+            integrate: &b.integrate,
+            toolpath: &b.toolpath,
+            simulate: &b.simulate,
+            simulate_milled: &b.simulate_milled,
+        },
+        None => ToolBlindIn {
+            arrange: &arrange,
+            integrate: &integrate,
+            toolpath: &toolpath,
+            simulate: &simulate,
+            simulate_milled: &simulate_milled,
+        },
+    })?;
+
     let images = w.eval::<ImagesStage>(ImagesIn {
         target: &target,
         deconvolve: &deconvolve,
@@ -213,6 +316,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate_milled: &simulate_milled,
         w1_to_target: &w1_to_target,
         images: &images,
+        tool_blind: &tool_blind,
     })?;
 
     let mut files: Vec<(String, Arc<Vec<u8>>)> = Vec::new();

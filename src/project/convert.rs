@@ -96,6 +96,10 @@ impl MaterialDef {
     }
 }
 
+/// Default weight of the tool term: a V strip (0.1 of a facet on the paper's spiral) then
+/// costs about two valleys at the paper's w_V.
+pub const DEFAULT_W_TOOL: f64 = 0.01;
+
 impl ArrangementDef {
     /// Annealing weights: glint's defaults where the file sets nothing.
     pub fn weights(&self) -> arrange::Weights {
@@ -104,6 +108,17 @@ impl ArrangementDef {
             w.w_v = v;
         }
         w
+    }
+
+    /// The weights with the tool term of `tool` on facets of `facet_size_mm` (issue 12).
+    pub fn tool_aware_weights(&self, tool: &Tool, facet_size_mm: f64) -> arrange::Weights {
+        arrange::Weights {
+            tool: Some(arrange::ToolTerm {
+                weight: self.w_tool.unwrap_or(DEFAULT_W_TOOL),
+                section: arrange::ToolSection::of(tool, facet_size_mm),
+            }),
+            ..self.weights()
+        }
     }
 
     /// Annealing schedule: glint's defaults where the file sets nothing. The drift check

@@ -134,6 +134,16 @@ impl Project {
         toml::to_string(&e).unwrap_or_default()
     }
 
+    /// A diagnostic at the project key `key` (dotted, as [`Sourced`] names it), for a
+    /// setting the build found it cannot meet.
+    pub fn diagnostic_at(&self, key: &str, message: String) -> Diagnostic {
+        let path = KeyPath::parse(key);
+        let span = toml_edit::ImDocument::parse(self.source.clone())
+            .ok()
+            .and_then(|doc| diagnostics::span_of(&doc, &path, None));
+        Diagnostic::at(self.path.clone(), &self.source, span, path, message)
+    }
+
     /// Every file the project reads besides itself (target images, measured data).
     pub fn referenced_files(&self) -> Vec<PathBuf> {
         let set: BTreeSet<PathBuf> = self

@@ -142,6 +142,22 @@ pub struct DesignSection {
     pub integration: IntegrationDef,
     #[serde(default)]
     pub simulation: SimulationDef,
+    /// Deepest the designed surface may be, in mm whatever `project.units` says (issue 12;
+    /// the paper milled 1–3 mm). The arrangement starts from as many smaller domes as it
+    /// needs and the integration fits the heights within it exactly; a design whose
+    /// steepest facet alone spans more fails here, saying the depth it needs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.001, max = 1000.0))]
+    pub max_depth: Option<f64>,
+    /// Arrange the facets knowing what the tool leaves at each edge (the flat strip its tip
+    /// leaves in a V, the uncut foot of a wall). The report then compares with a tool-blind
+    /// arrangement of the same samples, milled and simulated alike (`tool_aware.{on,off}`).
+    #[serde(default = "d_true")]
+    pub tool_aware: bool,
+}
+
+fn d_true() -> bool {
+    true
 }
 
 fn d_grid() -> u32 {
@@ -157,6 +173,8 @@ impl Default for DesignSection {
             deconvolution: DeconvolutionDef::default(),
             integration: IntegrationDef::default(),
             simulation: SimulationDef::default(),
+            max_depth: None,
+            tool_aware: true,
         }
     }
 }
@@ -459,6 +477,11 @@ pub struct ArrangementDef {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub w_v: Option<f64>,
+    /// Weight w_T of the tool term with `[design] tool_aware`: the mis-cut width (facet
+    /// units) the tool leaves at each edge, summed (default 1/100).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 10.0))]
+    pub w_tool: Option<f64>,
     /// Sweeps (w·h proposals each) per restart.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 1, max = 100000))]

@@ -193,6 +193,8 @@ pub fn tile_html(report: &TileReport, figures: &[Figure], excerpt: &str) -> Stri
     }
     h.push_str("</table>\n");
 
+    h.push_str(&tool_aware_html(&report.tool_aware));
+
     h.push_str("<h2>Stages</h2>\n<div class=\"figs\">\n");
     for f in figures {
         h.push_str(&format!(
@@ -259,5 +261,59 @@ pub fn index_html(name: &str, tiles: &[TileStatus]) -> String {
         ));
     }
     h.push_str("</table>\n</body></html>\n");
+    h
+}
+
+/// The tool-aware and the tool-blind arrangement of the same samples, side by side
+/// (issue 12): figures, and the as-milled reflections when both were simulated.
+fn tool_aware_html(t: &model::ToolAware) -> String {
+    let mut h = String::from("<h2>Tool-aware against tool-blind</h2>\n<table>\n<tr><th>figure</th><th>tool-aware</th><th>tool-blind</th></tr>\n");
+    let cell = |v: Option<&model::Variant>, f: &dyn Fn(&model::Variant) -> String| {
+        v.map_or_else(|| "—".to_string(), f)
+    };
+    let fid = |v: &model::Variant, milled: bool, f: &dyn Fn(&model::Fidelity) -> f64, d: usize| {
+        let x = if milled { &v.milled } else { &v.designed };
+        x.as_ref().map_or_else(|| "—".to_string(), |x| num(f(x), d))
+    };
+    type Row<'a> = (&'a str, Box<dyn Fn(&model::Variant) -> String + 'a>);
+    let rows: Vec<Row> = vec![
+        (
+            "as-milled exact W1 (°)",
+            Box::new(|v| fid(v, true, &|f| f.w1_exact_deg, 3)),
+        ),
+        (
+            "as-milled central excess",
+            Box::new(|v| fid(v, true, &|f| f.central_excess, 5)),
+        ),
+        (
+            "designed exact W1 (°)",
+            Box::new(|v| fid(v, false, &|f| f.w1_exact_deg, 3)),
+        ),
+        (
+            "designed central excess",
+            Box::new(|v| fid(v, false, &|f| f.central_excess, 5)),
+        ),
+        ("A<sub>v</sub>", Box::new(|v| num(v.a_v, 4))),
+        ("valleys V", Box::new(|v| num(v.v_count as f64, 0))),
+        (
+            "tool mis-cut width (facets)",
+            Box::new(|v| num(v.tool_miscut, 2)),
+        ),
+        ("depth (mm)", Box::new(|v| num(v.depth_mm, 3))),
+        ("milling time (min)", Box::new(|v| num(v.minutes, 1))),
+    ];
+    for (name, f) in &rows {
+        h.push_str(&format!(
+            "<tr><td>{name}</td><td class=\"n\">{}</td><td class=\"n\">{}</td></tr>\n",
+            cell(t.on.as_ref(), &**f),
+            cell(t.off.as_ref(), &**f)
+        ));
+    }
+    h.push_str("</table>\n");
+    let milled = |v: &Option<model::Variant>| v.as_ref().is_some_and(|v| v.milled.is_some());
+    if t.enabled && milled(&t.on) && milled(&t.off) {
+        h.push_str("<div class=\"figs\">\n<figure><img src=\"sim-milled.png\" alt=\"tool-aware\"><figcaption><b>tool-aware, as milled</b></figcaption></figure>\n");
+        h.push_str("<figure><img src=\"sim-milled-tool-blind.png\" alt=\"tool-blind\"><figcaption><b>tool-blind, as milled</b></figcaption></figure>\n</div>\n");
+    }
     h
 }

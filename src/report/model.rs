@@ -35,6 +35,8 @@ pub struct TileReport {
     pub annealing: Annealing,
     pub toolpath: Toolpath,
     pub fidelity: FidelityPair,
+    /// Tool-aware against tool-blind arrangement of the same samples (issue 12).
+    pub tool_aware: ToolAware,
     /// The report's figures, beside report.json.
     pub images: Vec<Image>,
     /// The output digest of every stage the report was built from.
@@ -248,6 +250,43 @@ pub struct FidelityPair {
     pub designed: Option<Fidelity>,
     #[schemars(required)]
     pub milled: Option<Fidelity>,
+}
+
+/// The same samples arranged with (`on`) and without (`off`) the tool term, each
+/// integrated, milled and simulated alike (`on` is `null` when `[design] tool_aware =
+/// false`: the tile's own result is then the tool-blind one, `off`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ToolAware {
+    /// `[design] tool_aware`.
+    pub enabled: bool,
+    #[schemars(required)]
+    pub on: Option<Variant>,
+    #[schemars(required)]
+    pub off: Option<Variant>,
+}
+
+/// One arrangement's result: the fidelity fields of `fidelity`, and what milling it costs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    #[schemars(required)]
+    pub designed: Option<Fidelity>,
+    #[schemars(required)]
+    pub milled: Option<Fidelity>,
+    /// Top − bottom of the designed surface, mm.
+    pub depth_mm: f64,
+    /// Estimated milling time of the G-code, minutes.
+    pub minutes: f64,
+    #[serde(rename = "A_v")]
+    pub a_v: f64,
+    #[serde(rename = "V_count")]
+    pub v_count: u64,
+    /// Mis-cut width the tool leaves, summed over the edges (facet units; the energy's T,
+    /// measured with the tool whether or not the arrangement knew it).
+    pub tool_miscut: f64,
+    /// Domes per side of the ordered start.
+    pub domes: u32,
 }
 
 /// How close a simulated reflection is to the reference (paper §3.4).

@@ -2,6 +2,7 @@
 //! change under a swap in O(1) (or O(w) for a whole row or column), from row and column
 //! sums kept current in [`ArrangeState`].
 
+use super::tool_energy::ToolTerm;
 use crate::types::SlopeField;
 
 /// Energy weights (paper eq. 3–4).
@@ -10,11 +11,27 @@ pub struct Weights {
     /// Valley penalty per concave neighbour pair; the paper's 1/2000 halves the valleys
     /// "without noticeable increase in C and I".
     pub w_v: f64,
+    /// What the tool leaves at each edge (issue 12; `None`: tool-blind, the paper's E).
+    pub tool: Option<ToolTerm>,
 }
 
 impl Default for Weights {
     fn default() -> Self {
-        Weights { w_v: 1.0 / 2000.0 }
+        Weights {
+            w_v: 1.0 / 2000.0,
+            tool: None,
+        }
+    }
+}
+
+impl Weights {
+    /// The weighted tool cost of one edge (0 when tool-blind).
+    #[inline]
+    fn tool_edge(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> f64 {
+        match &self.tool {
+            Some(t) => t.edge(s_lo, s_hi, t_lo, t_hi),
+            None => 0.0,
+        }
     }
 }
 /// The energy terms of one arrangement.
@@ -24,6 +41,9 @@ pub struct Energies {
     pub i: f64,
     /// Raw valley count (V = w_V · v_count).
     pub v_count: u64,
+    /// Mis-cut width summed over the edges, facet units (0 when tool-blind; see
+    /// `tool_energy`): T, entering E as `weight · T`.
+    pub t: f64,
     pub e: f64,
 }
 
@@ -33,6 +53,7 @@ pub fn energies(field: &SlopeField, weights: &Weights) -> Energies {
     let (p, q) = (&field.p, &field.q);
     let mut c = 0.0;
     let mut v_count = 0u64;
+    let mut t = 0.0;
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
@@ -40,6 +61,10 @@ pub fn energies(field: &SlopeField, weights: &Weights) -> Energies {
             let u = ((y + 1) % h) * w + x;
             c += 0.25 * (q[r] - q[i]).powi(2) + 0.25 * (p[u] - p[i]).powi(2);
             v_count += u64::from(p[r] > p[i]) + u64::from(q[u] > q[i]);
+            if let Some(tool) = &weights.tool {
+                t += tool.section.edge_width(p[i], p[r], q[i], q[r])
+                    + tool.section.edge_width(q[i], q[u], p[i], p[u]);
+            }
         }
     }
     let mut isum = 0.0;
@@ -55,14 +80,25 @@ pub fn energies(field: &SlopeField, weights: &Weights) -> Energies {
         c,
         i: isum,
         v_count,
-        e: total_energy(c, isum, v_count, w, h, weights),
+        t,
+        e: total_energy(c, isum, v_count, t, w, h, weights),
     }
 }
 
-pub(super) fn total_energy(c: f64, i: f64, v: u64, w: usize, h: usize, weights: &Weights) -> f64 {
+/// E = (C + w_V·V + w_T·T)/(w·h)² + I/(w+h)⁴.
+pub(super) fn total_energy(
+    c: f64,
+    i: f64,
+    v: u64,
+    t: f64,
+    w: usize,
+    h: usize,
+    weights: &Weights,
+) -> f64 {
     let wh = (w * h) as f64;
     let s = (w + h) as f64;
-    (c + weights.w_v * v as f64) / (wh * wh) + i / s.powi(4)
+    let wt = weights.tool.map_or(0.0, |x| x.weight);
+    (c + weights.w_v * v as f64 + wt * t) / (wh * wh) + i / s.powi(4)
 }
 /// An arrangement with the row sums of p and column sums of q kept current, so that
 /// [`delta_energy`] is O(1).
@@ -150,13 +186,13 @@ pub fn delta_energy_lines(
     a: usize,
     b: usize,
 ) -> f64 {
-    let (dcv, _) = delta_lines(state, weights.w_v, rows, a, b);
+    let (dcv, _) = delta_lines(state, weights, rows, a, b);
     dcv * state.inv_wh2
 }
 
 pub(super) fn delta_lines(
     state: &ArrangeState,
-    w_v: f64,
+    weights: &Weights,
     rows: bool,
     a: usize,
     b: usize,
@@ -198,21 +234,30 @@ pub(super) fn delta_lines(
             let nd = cs[n1] - cs[n0];
             dc += 0.25 * (nd * nd - od * od);
             dv += i64::from(vs[n1] > vs[n0]) - i64::from(vs[o1] > vs[o0]);
+            if weights.tool.is_some() {
+                dc += weights.tool_edge(vs[n0], vs[n1], cs[n0], cs[n1])
+                    - weights.tool_edge(vs[o0], vs[o1], cs[o0], cs[o1]);
+            }
         }
     }
-    (dc + w_v * dv as f64, dv)
+    (dc + weights.w_v * dv as f64, dv)
 }
 
 /// ΔE of swapping facets `a` and `b` in O(1): the ≤ 8 edges around them (deduplicated, so
 /// neighbours, same row/column and wrap-around are counted once) and ≤ 2 row / 2 column sums.
 pub fn delta_energy(state: &ArrangeState, weights: &Weights, a: usize, b: usize) -> f64 {
-    let (dcv, di, _) = delta_parts(state, weights.w_v, a, b);
+    let (dcv, di, _) = delta_parts(state, weights, a, b);
     dcv * state.inv_wh2 + di * state.inv_s4
 }
 
-/// (Δ(C + V), ΔI, Δv_count) of a swap.
+/// (Δ(C + V + T), ΔI, Δv_count) of a swap.
 #[inline]
-pub(super) fn delta_parts(state: &ArrangeState, w_v: f64, a: usize, b: usize) -> (f64, f64, i64) {
+pub(super) fn delta_parts(
+    state: &ArrangeState,
+    weights: &Weights,
+    a: usize,
+    b: usize,
+) -> (f64, f64, i64) {
     if a == b {
         return (0.0, 0.0, 0);
     }
@@ -257,6 +302,10 @@ pub(super) fn delta_parts(state: &ArrangeState, w_v: f64, a: usize, b: usize) ->
         let (old_q, new_q) = (q[r] - q[l], qv(r) - qv(l));
         dc += 0.25 * (new_q * new_q - old_q * old_q);
         dv += i64::from(pv(r) > pv(l)) - i64::from(p[r] > p[l]);
+        if weights.tool.is_some() {
+            dc += weights.tool_edge(pv(l), pv(r), qv(l), qv(r))
+                - weights.tool_edge(p[l], p[r], q[l], q[r]);
+        }
     }
     for k in 0..4 {
         let d = cand_y[k];
@@ -267,6 +316,10 @@ pub(super) fn delta_parts(state: &ArrangeState, w_v: f64, a: usize, b: usize) ->
         let (old_p, new_p) = (p[u] - p[d], pv(u) - pv(d));
         dc += 0.25 * (new_p * new_p - old_p * old_p);
         dv += i64::from(qv(u) > qv(d)) - i64::from(q[u] > q[d]);
+        if weights.tool.is_some() {
+            dc += weights.tool_edge(qv(d), qv(u), pv(d), pv(u))
+                - weights.tool_edge(q[d], q[u], p[d], p[u]);
+        }
     }
     let mut di = 0.0;
     if ya != yb {
@@ -277,7 +330,7 @@ pub(super) fn delta_parts(state: &ArrangeState, w_v: f64, a: usize, b: usize) ->
         let e = qb - qa;
         di += 2.0 * e * (state.col_q[xa] - state.col_q[xb]) + 2.0 * e * e;
     }
-    (dc + w_v * dv as f64, di, dv)
+    (dc + weights.w_v * dv as f64, di, dv)
 }
 
 #[cfg(test)]
@@ -289,8 +342,10 @@ mod tests {
     use rand_pcg::Pcg64;
 
     /// SlopeField::idx (signed cyclic indices).
-    fn brute(f: &SlopeField, wv: f64) -> (f64, f64, u64, f64) {
+    fn brute(f: &SlopeField, wts: &Weights) -> (f64, f64, u64, f64) {
+        let wv = wts.w_v;
         let (w, h) = (f.w as isize, f.h as isize);
+        let mut t = 0.0;
         let mut cx = 0.0;
         let mut cy = 0.0;
         let mut vx = 0;
@@ -304,6 +359,11 @@ mod tests {
                 }
                 if f.q[f.idx(x, y + 1)] > f.q[f.idx(x, y)] {
                     vy += 1;
+                }
+                if let Some(tool) = &wts.tool {
+                    let (o, r, u) = (f.idx(x, y), f.idx(x + 1, y), f.idx(x, y + 1));
+                    t += tool.weight * tool.section.edge_width(f.p[o], f.p[r], f.q[o], f.q[r]);
+                    t += tool.weight * tool.section.edge_width(f.q[o], f.q[u], f.p[o], f.p[u]);
                 }
             }
         }
@@ -326,8 +386,28 @@ mod tests {
         let c = (cx + cy) / 4.0;
         let i = ix + iy;
         let v = vx + vy;
-        let e = (c + wv * v as f64) / ((w * h) as f64).powi(2) + i / ((w + h) as f64).powi(4);
+        let e = (c + wv * v as f64 + t) / ((w * h) as f64).powi(2) + i / ((w + h) as f64).powi(4);
         (c, i, v, e)
+    }
+
+    /// Weights with the valley weight `w_v` and tool `kind`: 0 blind, 1 a cone, 2 a ball.
+    fn with_tool(w_v: f64, kind: u32) -> Weights {
+        use crate::design::arrange::tool_energy::{ToolSection, ToolTerm};
+        let section = match kind {
+            0 => return Weights { w_v, tool: None },
+            1 => ToolSection::Cone {
+                tip_radius: 0.05,
+                flank_slope: 2.9,
+            },
+            _ => ToolSection::Ball { radius: 0.2 },
+        };
+        Weights {
+            w_v,
+            tool: Some(ToolTerm {
+                weight: 0.03,
+                section,
+            }),
+        }
     }
 
     #[test]
@@ -335,9 +415,9 @@ mod tests {
         for (w, h) in [(5, 4), (1, 3), (2, 2), (7, 1), (6, 6)] {
             let s = random_samples(w * h, (w * 10 + h) as u64);
             let f = random_arrangement(&s, w, h, 3);
-            let wts = Weights { w_v: 0.37 };
+            let wts = with_tool(0.37, 1);
             let en = energies(&f, &wts);
-            let (c, i, v, e) = brute(&f, 0.37);
+            let (c, i, v, e) = brute(&f, &wts);
             assert!((en.c - c).abs() < 1e-12 * c.max(1.0));
             assert!((en.i - i).abs() < 1e-12 * i.max(1.0));
             assert_eq!(en.v_count, v);
@@ -347,9 +427,12 @@ mod tests {
 
     #[test]
     fn delta_matches_full_recomputation() {
-        let wts = Weights { w_v: 0.05 };
         let mut rng = Pcg64::seed_from_u64(99);
-        for (w, h) in [(6, 5), (2, 3), (3, 2), (1, 4), (4, 1), (2, 2), (9, 9)] {
+        for ((w, h), kind) in [(6, 5), (2, 3), (3, 2), (1, 4), (4, 1), (2, 2), (9, 9)]
+            .into_iter()
+            .flat_map(|d| [(d, 0), (d, 1), (d, 2)])
+        {
+            let wts = with_tool(0.05, kind);
             let s = random_samples(w * h, (w * 7 + h) as u64);
             let mut st = ArrangeState::new(random_arrangement(&s, w, h, 1));
             let n = w * h;
@@ -367,13 +450,13 @@ mod tests {
                 cases.push((rng.gen_range(0..n), rng.gen_range(0..n)));
             }
             for (a, b) in cases {
-                let before = brute(&st.field, wts.w_v).3;
+                let before = brute(&st.field, &wts).3;
                 let de = delta_energy(&st, &wts, a, b);
-                let dv = delta_parts(&st, wts.w_v, a, b).2;
-                let v0 = brute(&st.field, wts.w_v).2 as i64;
+                let dv = delta_parts(&st, &wts, a, b).2;
+                let v0 = brute(&st.field, &wts).2 as i64;
                 st.swap(a, b);
-                let after = brute(&st.field, wts.w_v).3;
-                assert_eq!(dv, brute(&st.field, wts.w_v).2 as i64 - v0);
+                let after = brute(&st.field, &wts).3;
+                assert_eq!(dv, brute(&st.field, &wts).2 as i64 - v0);
                 let exact = after - before;
                 assert!(
                     (de - exact).abs() <= 1e-12 * before.abs().max(after.abs()),
@@ -393,24 +476,27 @@ mod tests {
 
     #[test]
     fn line_delta_matches_full_recomputation() {
-        let wts = Weights { w_v: 0.05 };
         let mut rng = Pcg64::seed_from_u64(17);
-        for (w, h) in [(6, 5), (2, 3), (3, 2), (1, 4), (4, 1), (2, 2)] {
+        for ((w, h), kind) in [(6, 5), (2, 3), (3, 2), (1, 4), (4, 1), (2, 2)]
+            .into_iter()
+            .flat_map(|d| [(d, 0), (d, 1), (d, 2)])
+        {
+            let wts = with_tool(0.05, kind);
             let s = random_samples(w * h, (w * 3 + h) as u64);
             let mut st = ArrangeState::new(random_arrangement(&s, w, h, 2));
             for _ in 0..60 {
                 let rows = rng.gen::<bool>();
                 let m = if rows { h } else { w };
                 let (a, b) = (rng.gen_range(0..m), rng.gen_range(0..m));
-                let before = brute(&st.field, wts.w_v);
+                let before = brute(&st.field, &wts);
                 let de = delta_energy_lines(&st, &wts, rows, a, b);
-                let dv = delta_lines(&st, wts.w_v, rows, a, b).1;
+                let dv = delta_lines(&st, &wts, rows, a, b).1;
                 if rows {
                     st.swap_rows(a, b);
                 } else {
                     st.swap_cols(a, b);
                 }
-                let after = brute(&st.field, wts.w_v);
+                let after = brute(&st.field, &wts);
                 let tol = 1e-12 * before.3.abs().max(after.3.abs());
                 assert!(
                     (de - (after.3 - before.3)).abs() <= tol,

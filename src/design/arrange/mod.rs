@@ -14,10 +14,14 @@
 //! finished by exhaustive greedy descent. From a random start the same budget reaches
 //! about 1.5× higher E and twice the valleys.
 
+mod domes;
 mod energy;
+pub mod tool_energy;
 
+pub use domes::domes_for_depth;
 pub use energy::{delta_energy, delta_energy_lines, energies, ArrangeState, Energies, Weights};
 use energy::{delta_lines, delta_parts};
+pub use tool_energy::{ToolSection, ToolTerm};
 
 use crate::types::{Cancelled, Progress, Samples, SlopeField, TracePoint};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -47,6 +51,9 @@ pub struct Schedule {
     /// drift from the incremental value ([`Annealed::max_rel_drift`]). Always on in debug
     /// builds; tests switch it on in release builds too.
     pub check_drift: bool,
+    /// Domes per side of the ordered start (1: the single dome; k: k×k smaller domes, each
+    /// with a share of every slope, about 1/k as deep — how `max_depth` is met, issue 12).
+    pub domes: u32,
 }
 
 impl Default for Schedule {
@@ -59,6 +66,7 @@ impl Default for Schedule {
             polish: true,
             neighbour_bias: 0.5,
             check_drift: false,
+            domes: 1,
         }
     }
 }
@@ -79,32 +87,6 @@ pub fn random_arrangement(samples: &Samples, w: usize, h: usize, seed: u64) -> S
         p: s.iter().map(|x| x[0]).collect(),
         q: s.iter().map(|x| x[1]).collect(),
     }
-}
-
-/// A Knothe–Rosenblatt-style ordered start: columns are slabs of decreasing p, each column
-/// sorted by decreasing q. Then p never rises along a row and q never rises along a column
-/// (valleys only at the seams) — a concave "dome" whose rows/columns may not close.
-fn sorted_start(base: &SlopeField) -> Vec<u32> {
-    let (w, h) = (base.w, base.h);
-    let mut ids: Vec<u32> = (0..(w * h) as u32).collect();
-    ids.sort_by(|&a, &b| {
-        base.p[b as usize]
-            .total_cmp(&base.p[a as usize])
-            .then(a.cmp(&b))
-    });
-    let mut id_at = vec![0u32; w * h];
-    for x in 0..w {
-        let slab = &mut ids[x * h..(x + 1) * h];
-        slab.sort_by(|&a, &b| {
-            base.q[b as usize]
-                .total_cmp(&base.q[a as usize])
-                .then(a.cmp(&b))
-        });
-        for (y, &id) in slab.iter().enumerate() {
-            id_at[y * w + x] = id;
-        }
-    }
-    id_at
 }
 
 /// Fraction of proposals that swap two whole rows or columns.
@@ -240,7 +222,7 @@ fn anneal_once(
     // Start: the ordered "dome" permutation of sample identities onto positions; a cold
     // anneal then repairs row/column closure while keeping most of its valley-free order
     // (far lower E than hot annealing from a random start, measured in `tune_schedules`).
-    let mut id_at: Vec<u32> = sorted_start(base);
+    let mut id_at: Vec<u32> = domes::sorted_start(base, schedule.domes);
     let mut pos = vec![0u32; n];
     for (k, &id) in id_at.iter().enumerate() {
         pos[id as usize] = k as u32;
@@ -298,7 +280,7 @@ fn anneal_once(
             let m = if rows { hh } else { ww };
             let (la, lb) = (rng.gen_range(0..m), rng.gen_range(0..m));
             if la != lb {
-                let (dcv, dv) = delta_lines(&state, weights.w_v, rows, la, lb);
+                let (dcv, dv) = delta_lines(&state, weights, rows, la, lb);
                 let de = dcv * state.inv_wh2;
                 if de <= 0.0 || rng.gen::<f64>() < (-de / t).exp() {
                     if rows {
@@ -352,7 +334,7 @@ fn anneal_once(
             rng.gen_range(0..n)
         };
         if a != b {
-            let (dcv, di, dv) = delta_parts(&state, weights.w_v, a, b);
+            let (dcv, di, dv) = delta_parts(&state, weights, a, b);
             let de = dcv * state.inv_wh2 + di * state.inv_s4;
             if de <= 0.0 || rng.gen::<f64>() < (-de / t).exp() {
                 state.swap(a, b);

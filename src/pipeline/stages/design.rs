@@ -11,7 +11,7 @@ use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, Integrated};
 use crate::pipeline::context::{FileContents, FromTile, TileContext};
 use crate::project::model::{
-    ArrangementDef, DeconvolutionDef, IntegrateMethodDef, SampleMethodDef,
+    ArrangementDef, DeconvolutionDef, IntegrateMethodDef, SampleMethodDef, ToolDef, Units,
 };
 use crate::project::Sourced;
 use crate::types::{Lobe, SlopeGrid};
@@ -276,10 +276,12 @@ impl Stage for SampleStage {
 }
 
 /// The samples arranged on the facet grid by simulated annealing (paper §3.3), and a random
-/// arrangement of the same samples as the paper's reference.
+/// arrangement of the same samples as the paper's reference. Tool-aware (issue 12) when its
+/// parameters carry the tool; the tool-blind variant is the same stage without it, so the
+/// two are cached apart and a tool-blind project reuses the comparison's arrangement.
 pub struct ArrangeStage;
 
-#[derive(Serialize)]
+#[derive(Clone, Serialize)]
 pub struct ArrangeParams {
     #[serde(flatten)]
     pub facets: Sourced<[usize; 2]>,
@@ -287,15 +289,42 @@ pub struct ArrangeParams {
     pub seed: Sourced<u64>,
     #[serde(flatten)]
     pub arrangement: Sourced<ArrangementDef>,
+    /// Facet edge length, mm: the tool term's scale and the depth probe's.
+    #[serde(flatten)]
+    pub facet_size_mm: Sourced<f64>,
+    /// Picks how many domes the ordered start needs.
+    #[serde(flatten)]
+    pub max_depth: Sourced<Option<f64>>,
+    /// The tool whose mis-cut widths enter the energy (`None`: tool-blind).
+    #[serde(flatten)]
+    pub tool: Option<Sourced<ToolDef>>,
+    #[serde(flatten)]
+    pub units: Option<Sourced<Units>>,
+}
+
+impl ArrangeParams {
+    /// The same arrangement, tool-blind (the comparison's "off").
+    pub fn tool_blind(&self) -> ArrangeParams {
+        ArrangeParams {
+            tool: None,
+            units: None,
+            ..self.clone()
+        }
+    }
 }
 
 impl FromTile for ArrangeParams {
     fn from_tile(cx: &TileContext) -> Self {
         let t = cx.tile;
+        let aware = cx.design().tool_aware;
         ArrangeParams {
             facets: t.facets.clone(),
             seed: t.seed.clone(),
             arrangement: t.arrangement.clone(),
+            facet_size_mm: t.facet_size_mm.clone(),
+            max_depth: cx.design_key("max_depth", |d| &d.max_depth),
+            tool: aware.then(|| cx.tool()),
+            units: aware.then(|| cx.units()),
         }
     }
 }
@@ -306,7 +335,8 @@ inputs! {
 
 impl Stage for ArrangeStage {
     const NAME: &'static str = "arrange";
-    const VERSION: u32 = 1;
+    // 2: the tool term, domes for max_depth (issue 12).
+    const VERSION: u32 = 2;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -314,7 +344,23 @@ impl Stage for ArrangeStage {
     fn run(p: &ArrangeParams, i: &ArrangeIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let [w, h] = *p.facets;
         let samples = &i.sample.value()?.samples;
-        let (weights, schedule) = (p.arrangement.weights(), p.arrangement.schedule());
+        let s = *p.facet_size_mm;
+        let weights = match (&p.tool, &p.units) {
+            (Some(tool), Some(units)) => p
+                .arrangement
+                .tool_aware_weights(&tool.to_tool(units.mm()), s),
+            _ => p.arrangement.weights(),
+        };
+        let mut schedule = p.arrangement.schedule();
+        if let Some(max_depth) = *p.max_depth {
+            // The least-squares heights of each candidate start: an FFT each, and close to
+            // what the L1 refinement gives.
+            let method = integrate::IntegrateMethod::LeastSquares;
+            schedule.domes = match arrange::domes_for_depth(samples, w, h, s, max_depth, method) {
+                Some((k, _)) => k,
+                None => (w.min(h) / 4).max(1) as u32,
+            };
+        }
         let seed = *p.seed;
         let annealed = arrange::anneal(samples, w, h, &weights, &schedule, seed, ctx.progress)?;
         let random = arrange::random_arrangement(samples, w, h, seed ^ 0x5eed_0f7a_4d0e);
@@ -324,6 +370,7 @@ impl Stage for ArrangeStage {
             random,
             random_energies,
             weights,
+            domes: schedule.domes,
         })
     }
 }
@@ -338,6 +385,9 @@ pub struct IntegrateParams {
     pub facet_size_mm: Sourced<f64>,
     #[serde(flatten)]
     pub method: Sourced<IntegrateMethodDef>,
+    /// Heights are fitted within it (mm).
+    #[serde(flatten)]
+    pub max_depth: Sourced<Option<f64>>,
 }
 
 impl FromTile for IntegrateParams {
@@ -345,6 +395,7 @@ impl FromTile for IntegrateParams {
         IntegrateParams {
             facet_size_mm: cx.tile.facet_size_mm.clone(),
             method: cx.design_key("integration.method", |d| &d.integration.method),
+            max_depth: cx.design_key("max_depth", |d| &d.max_depth),
         }
     }
 }
@@ -355,7 +406,8 @@ inputs! {
 
 impl Stage for IntegrateStage {
     const NAME: &'static str = "integrate";
-    const VERSION: u32 = 1;
+    // 2: heights fitted within max_depth (issue 12).
+    const VERSION: u32 = 2;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;
@@ -363,7 +415,13 @@ impl Stage for IntegrateStage {
         let a = i.arrange.value()?;
         let s = *p.facet_size_mm;
         let method = integrate::IntegrateMethod::from(*p.method);
-        let facets = integrate::integrate(&a.annealed.field, s, method);
+        let mut facets = integrate::integrate(&a.annealed.field, s, method);
+        if let Some(max_depth) = *p.max_depth {
+            integrate::fit_depth(&mut facets, max_depth).map_err(|e| StageError::Setting {
+                key: p.max_depth.key.clone(),
+                message: e.to_string(),
+            })?;
+        }
         let random = integrate::integrate(&a.random, s, method);
         Ok(Integrated {
             metrics: integrate::surface_metrics(&facets),

@@ -8,6 +8,7 @@ pub mod design;
 pub mod machining;
 pub mod outputs;
 pub mod report;
+pub mod tool_blind;
 pub mod verify;
 pub mod w1_to_target;
 
@@ -15,6 +16,7 @@ pub use design::*;
 pub use machining::*;
 pub use outputs::*;
 pub use report::*;
+pub use tool_blind::*;
 pub use verify::*;
 pub use w1_to_target::*;
 

@@ -13,9 +13,10 @@ use crate::pipeline::stages::design::{
 };
 use crate::pipeline::stages::machining::{SurfaceStage, ToolpathStage};
 use crate::pipeline::stages::outputs::ImagesStage;
+use crate::pipeline::stages::tool_blind::{self, ToolBlindParams, ToolBlindStage};
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::pipeline::stages::w1_to_target::W1ToTargetStage;
-use crate::project::model::{DialectDef, SampleMethodDef, ToolDef, Units};
+use crate::project::model::{ArrangementDef, DialectDef, SampleMethodDef, ToolDef, Units};
 use crate::project::Sourced;
 use crate::report::model::{self as rm, TileReport};
 use crate::target_w1::W1ToTarget;
@@ -52,6 +53,12 @@ pub struct ReportParams {
     /// Named in the warnings about mass lost at the slope limit.
     #[serde(flatten)]
     pub slope_limit_deg: Sourced<f64>,
+    /// Whether the tile's own result is tool-aware (the comparison's "on").
+    #[serde(flatten)]
+    pub tool_aware: Sourced<bool>,
+    /// Its tool term's weight, for the mis-cut figure.
+    #[serde(flatten)]
+    pub arrangement: Sourced<ArrangementDef>,
 }
 
 impl FromTile for ReportParams {
@@ -70,6 +77,8 @@ impl FromTile for ReportParams {
             excerpt: Sourced::new("(project file excerpt)", cx.project.tile_excerpt(t.index)),
             glint_version: cx.glint_version(),
             slope_limit_deg: cx.design_key("slope_limit_deg", |d| &d.slope_limit_deg),
+            tool_aware: cx.design_key("tool_aware", |d| &d.tool_aware),
+            arrangement: t.arrangement.clone(),
         }
     }
 }
@@ -88,12 +97,14 @@ inputs! {
         simulate_milled: SimulateMilledStage,
         w1_to_target: W1ToTargetStage,
         images: ImagesStage,
+        tool_blind: ToolBlindStage,
     }
 }
 
 impl Stage for ReportStage {
     const NAME: &'static str = "report";
-    const VERSION: u32 = 3;
+    // 4: the tool-aware comparison (issue 12).
+    const VERSION: u32 = 4;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;
@@ -101,11 +112,17 @@ impl Stage for ReportStage {
         let report = tile_report(p, i)?;
         let images = i.images.value()?;
         let html = crate::report::tile_html(&report, &images.figures, &p.excerpt);
+        let mut files = vec![
+            ("report.json".into(), report.to_json().into_bytes()),
+            ("report.html".into(), html.into_bytes()),
+        ];
+        if *p.tool_aware {
+            if let Some(png) = &i.tool_blind.value()?.milled_png {
+                files.push((tool_blind::BLIND_MILLED_PNG.to_string(), png.clone()));
+            }
+        }
         Ok(ReportOut {
-            files: vec![
-                ("report.json".into(), report.to_json().into_bytes()),
-                ("report.html".into(), html.into_bytes()),
-            ],
+            files,
             figures: report.key_figures(),
             warnings: warnings(p, &report),
         })
@@ -141,7 +158,7 @@ fn tool(def: &ToolDef, mm: f64) -> rm::Tool {
     }
 }
 
-fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::Fidelity> {
+pub(crate) fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::Fidelity> {
     let (fd, res) = (s.fidelity.as_ref()?, s.result.as_ref()?);
     Some(rm::Fidelity {
         w1_deg: fd.w1_deg,
@@ -175,6 +192,24 @@ fn tile_report(p: &ReportParams, i: &ReportIn) -> Result<TileReport, StageError>
     let gcode = i.toolpath.value()?;
     let images = i.images.value()?;
     let w1 = i.w1_to_target.value()?;
+    let blind = i.tool_blind.value()?;
+    let simulated = i.simulate.value()?;
+    let simulated_milled = i.simulate_milled.value()?;
+    let on = p.tool_aware.then(|| {
+        let tb = ToolBlindParams {
+            tool: p.tool.clone(),
+            units: p.units.clone(),
+            arrangement: p.arrangement.clone(),
+        };
+        tool_blind::variant(
+            &tb,
+            &arranged,
+            &integrated,
+            &gcode,
+            &simulated,
+            &simulated_milled,
+        )
+    });
     let f = &integrated.facets;
     let a = &arranged.annealed;
     let (e, re) = (&a.energies, &arranged.random_energies);
@@ -276,8 +311,13 @@ fn tile_report(p: &ReportParams, i: &ReportIn) -> Result<TileReport, StageError>
             steep_facet_count: gcode.steep_facets,
         },
         fidelity: rm::FidelityPair {
-            designed: fidelity(&*i.simulate.value()?, w1.simulate_deg),
-            milled: fidelity(&*i.simulate_milled.value()?, w1.simulate_milled_deg),
+            designed: fidelity(&simulated, w1.simulate_deg),
+            milled: fidelity(&simulated_milled, w1.simulate_milled_deg),
+        },
+        tool_aware: rm::ToolAware {
+            enabled: *p.tool_aware,
+            on,
+            off: Some(blind.variant.clone()),
         },
         images: images
             .figures

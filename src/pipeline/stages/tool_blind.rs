@@ -1,0 +1,124 @@
+//! The tool-aware comparison (issue 12): the figures of one arrangement variant — the
+//! tool-blind arrangement of the same samples, integrated, milled and simulated exactly like
+//! the tool-aware one — and its as-milled reflection image, for the report's side-by-side.
+//!
+//! With `[design] tool_aware = true` the pipeline runs `arrange` a second time with the
+//! tool-blind parameters and every stage after it on that result (events name the tile
+//! `<tile>~tool-blind`); their keys differ from the tool-aware ones, so both are cached.
+//! With `tool_aware = false` the tile's own stages are the tool-blind ones and feed this.
+
+use serde::{Deserialize, Serialize};
+
+use super::failed;
+use crate::engine::{Stage, StageCtx, StageError};
+use crate::inputs;
+use crate::pipeline::artifacts::{Arranged, GcodeOut, Integrated, SimOut};
+use crate::pipeline::context::{FromTile, TileContext};
+use crate::pipeline::stages::design::{ArrangeStage, IntegrateStage};
+use crate::pipeline::stages::machining::ToolpathStage;
+use crate::pipeline::stages::report::fidelity;
+use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
+use crate::preview::images as im;
+use crate::project::model::{ArrangementDef, ToolDef, Units};
+use crate::project::Sourced;
+use crate::report::model as rm;
+
+/// The as-milled reflection of the tool-blind arrangement, beside the tile's `sim-milled.png`.
+pub const BLIND_MILLED_PNG: &str = "sim-milled-tool-blind.png";
+
+pub struct ToolBlindStage;
+
+/// The tool its mis-cut figure is measured with (and the tile's facet size).
+#[derive(Serialize)]
+pub struct ToolBlindParams {
+    #[serde(flatten)]
+    pub tool: Sourced<ToolDef>,
+    #[serde(flatten)]
+    pub units: Sourced<Units>,
+    #[serde(flatten)]
+    pub arrangement: Sourced<ArrangementDef>,
+}
+
+impl FromTile for ToolBlindParams {
+    fn from_tile(cx: &TileContext) -> Self {
+        ToolBlindParams {
+            tool: cx.tool(),
+            units: cx.units(),
+            arrangement: cx.tile.arrangement.clone(),
+        }
+    }
+}
+
+inputs! {
+    pub struct ToolBlindIn {
+        arrange: ArrangeStage,
+        integrate: IntegrateStage,
+        toolpath: ToolpathStage,
+        simulate: SimulateStage,
+        simulate_milled: SimulateMilledStage,
+    }
+}
+
+/// The variant's figures and its as-milled reflection (PNG, when simulated).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BlindOut {
+    pub variant: rm::Variant,
+    pub milled_png: Option<Vec<u8>>,
+}
+
+/// One variant's figures; `tool_miscut` with the tool's term whatever the weights were.
+pub fn variant(
+    params: &ToolBlindParams,
+    arranged: &Arranged,
+    integrated: &Integrated,
+    gcode: &GcodeOut,
+    simulate: &SimOut,
+    simulate_milled: &SimOut,
+) -> rm::Variant {
+    let tool = params.tool.to_tool(params.units.mm());
+    let weights = params
+        .arrangement
+        .tool_aware_weights(&tool, integrated.facets.facet_size_mm);
+    let measured = crate::design::arrange::energies(&arranged.annealed.field, &weights);
+    rm::Variant {
+        designed: fidelity(simulate, None),
+        milled: fidelity(simulate_milled, None),
+        depth_mm: integrated.metrics.depth_mm,
+        minutes: gcode.stats.minutes_total,
+        a_v: integrated.metrics.a_v,
+        v_count: integrated.metrics.v_count,
+        tool_miscut: measured.t,
+        domes: arranged.domes,
+    }
+}
+
+impl Stage for ToolBlindStage {
+    const NAME: &'static str = "tool-blind";
+    const VERSION: u32 = 1;
+    type Params = ToolBlindParams;
+    type Inputs<'a> = ToolBlindIn<'a>;
+    type Output = BlindOut;
+    fn run(p: &ToolBlindParams, i: &ToolBlindIn, _: &StageCtx) -> Result<BlindOut, StageError> {
+        let milled = i.simulate_milled.value()?;
+        let variant = variant(
+            p,
+            &*i.arrange.value()?,
+            &*i.integrate.value()?,
+            &*i.toolpath.value()?,
+            &*i.simulate.value()?,
+            &milled,
+        );
+        let milled_png = match &milled.result {
+            Some(r) => Some(
+                im::distribution_png(&r.exit, None, 384)
+                    .map_err(failed)?
+                    .png,
+            ),
+            None => None,
+        };
+        Ok(BlindOut {
+            variant,
+            milled_png,
+        })
+    }
+}

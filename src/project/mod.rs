@@ -561,6 +561,7 @@ fn merge_arrangement(base: &mut ArrangementDef, over: &ArrangementDef) {
     }
     take!(
         w_v,
+        w_tool,
         sweeps,
         t_start,
         t_end,

@@ -96,9 +96,10 @@ impl MaterialDef {
     }
 }
 
-/// Default weight of the tool term: a V strip (0.1 of a facet on the paper's spiral) then
-/// costs about two valleys at the paper's w_V.
-pub const DEFAULT_W_TOOL: f64 = 0.01;
+/// Default weight of the tool term. Measured on the spiral (issue 12): 0.01 barely moves the
+/// as-milled figures, 0.3 gives A_v 0.042 with V 269 and the lowest as-milled central
+/// excess, 1.0 lowers A_v further (0.033) but raises V to 365.
+pub const DEFAULT_W_TOOL: f64 = 0.3;
 
 impl ArrangementDef {
     /// Annealing weights: glint's defaults where the file sets nothing.

@@ -478,7 +478,7 @@ pub struct ArrangementDef {
     #[schemars(range(min = 0.0, max = 1.0))]
     pub w_v: Option<f64>,
     /// Weight w_T of the tool term with `[design] tool_aware`: the mis-cut width (facet
-    /// units) the tool leaves at each edge, summed (default 1/100).
+    /// units) the tool leaves at each edge, summed (default 0.3).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.0, max = 10.0))]
     pub w_tool: Option<f64>,

@@ -305,7 +305,10 @@ pub struct ArrangeParams {
 impl ArrangeParams {
     /// The same arrangement, tool-blind (the comparison's "off").
     pub fn tool_blind(&self) -> ArrangeParams {
+        let mut arrangement = self.arrangement.clone();
+        arrangement.value.w_tool = None;
         ArrangeParams {
+            arrangement,
             tool: None,
             units: None,
             ..self.clone()

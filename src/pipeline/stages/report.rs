@@ -16,7 +16,7 @@ use crate::pipeline::stages::outputs::ImagesStage;
 use crate::pipeline::stages::tool_blind::{self, ToolBlindParams, ToolBlindStage};
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::pipeline::stages::w1_to_target::W1ToTargetStage;
-use crate::project::model::{ArrangementDef, DialectDef, SampleMethodDef, ToolDef, Units};
+use crate::project::model::{DialectDef, SampleMethodDef, ToolDef, Units};
 use crate::project::Sourced;
 use crate::report::model::{self as rm, TileReport};
 use crate::target_w1::W1ToTarget;
@@ -56,9 +56,6 @@ pub struct ReportParams {
     /// Whether the tile's own result is tool-aware (the comparison's "on").
     #[serde(flatten)]
     pub tool_aware: Sourced<bool>,
-    /// Its tool term's weight, for the mis-cut figure.
-    #[serde(flatten)]
-    pub arrangement: Sourced<ArrangementDef>,
 }
 
 impl FromTile for ReportParams {
@@ -78,7 +75,6 @@ impl FromTile for ReportParams {
             glint_version: cx.glint_version(),
             slope_limit_deg: cx.design_key("slope_limit_deg", |d| &d.slope_limit_deg),
             tool_aware: cx.design_key("tool_aware", |d| &d.tool_aware),
-            arrangement: t.arrangement.clone(),
         }
     }
 }
@@ -199,7 +195,6 @@ fn tile_report(p: &ReportParams, i: &ReportIn) -> Result<TileReport, StageError>
         let tb = ToolBlindParams {
             tool: p.tool.clone(),
             units: p.units.clone(),
-            arrangement: p.arrangement.clone(),
         };
         tool_blind::variant(
             &tb,

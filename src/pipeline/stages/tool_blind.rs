@@ -19,7 +19,8 @@ use crate::pipeline::stages::machining::ToolpathStage;
 use crate::pipeline::stages::report::fidelity;
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::preview::images as im;
-use crate::project::model::{ArrangementDef, ToolDef, Units};
+use crate::design::arrange::{ToolSection, ToolTerm, Weights};
+use crate::project::model::{ToolDef, Units};
 use crate::project::Sourced;
 use crate::report::model as rm;
 
@@ -28,15 +29,13 @@ pub const BLIND_MILLED_PNG: &str = "sim-milled-tool-blind.png";
 
 pub struct ToolBlindStage;
 
-/// The tool its mis-cut figure is measured with (and the tile's facet size).
+/// The tool its mis-cut figure is measured with.
 #[derive(Serialize)]
 pub struct ToolBlindParams {
     #[serde(flatten)]
     pub tool: Sourced<ToolDef>,
     #[serde(flatten)]
     pub units: Sourced<Units>,
-    #[serde(flatten)]
-    pub arrangement: Sourced<ArrangementDef>,
 }
 
 impl FromTile for ToolBlindParams {
@@ -44,7 +43,6 @@ impl FromTile for ToolBlindParams {
         ToolBlindParams {
             tool: cx.tool(),
             units: cx.units(),
-            arrangement: cx.tile.arrangement.clone(),
         }
     }
 }
@@ -66,7 +64,7 @@ pub struct BlindOut {
     pub milled_png: Option<Vec<u8>>,
 }
 
-/// One variant's figures; `tool_miscut` with the tool's term whatever the weights were.
+/// One variant's figures; `tool_miscut` measured with the tool whatever the weights were.
 pub fn variant(
     params: &ToolBlindParams,
     arranged: &Arranged,
@@ -76,9 +74,13 @@ pub fn variant(
     simulate_milled: &SimOut,
 ) -> rm::Variant {
     let tool = params.tool.to_tool(params.units.mm());
-    let weights = params
-        .arrangement
-        .tool_aware_weights(&tool, integrated.facets.facet_size_mm);
+    let weights = Weights {
+        tool: Some(ToolTerm {
+            weight: 1.0,
+            section: ToolSection::of(&tool, integrated.facets.facet_size_mm),
+        }),
+        ..Weights::default()
+    };
     let measured = crate::design::arrange::energies(&arranged.annealed.field, &weights);
     rm::Variant {
         designed: fidelity(simulate, None),

@@ -338,8 +338,8 @@ inputs! {
 
 impl Stage for ArrangeStage {
     const NAME: &'static str = "arrange";
-    // 2: the tool term, domes for max_depth (issue 12).
-    const VERSION: u32 = 2;
+    // 2: the tool term, domes for max_depth (issue 12); 3: tool weight 0.3 by default.
+    const VERSION: u32 = 3;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -356,6 +356,22 @@ impl Stage for ArrangeStage {
         };
         let mut schedule = p.arrangement.schedule();
         if let Some(max_depth) = *p.max_depth {
+            // A facet alone spans (|p| + |q|)·s: no arrangement fits a steeper sample.
+            let needed = samples
+                .slopes
+                .iter()
+                .map(|[sp, sq]| (sp.abs() + sq.abs()) * s)
+                .fold(0.0, f64::max);
+            if needed > max_depth {
+                return Err(StageError::Setting {
+                    key: p.max_depth.key.clone(),
+                    message: integrate::DepthError {
+                        needed_mm: needed,
+                        max_depth_mm: max_depth,
+                    }
+                    .to_string(),
+                });
+            }
             // The least-squares heights of each candidate start: an FFT each, and close to
             // what the L1 refinement gives.
             let method = integrate::IntegrateMethod::LeastSquares;

@@ -598,3 +598,94 @@ fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
             .unwrap();
     assert_eq!(rep["fidelity"]["designed"]["rays"], 20000);
 }
+
+/// Issue 12: the report compares the tool-aware arrangement with a tool-blind one of the same
+/// samples; `tool_aware = false` is that tool-blind chain itself (so it is fresh); `max_depth`
+/// is met exactly, and a depth no facet can fit in is exit 2 at its key.
+#[test]
+fn tool_aware_comparison_and_max_depth() {
+    let ws = Workspace::new();
+    let p = ws.write("projects/small.toml", &small_project("small"));
+    let r = build_json(&p, &[], &[]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r
+        .statuses("spiral~tool-blind")
+        .contains_key("simulate-milled"));
+    let report = |ws: &Workspace| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(ws.out("small").join("spiral/report.json")).unwrap())
+            .unwrap()
+    };
+    let on = report(&ws);
+    let t = &on["tool_aware"];
+    assert_eq!(t["enabled"], true);
+    for v in ["on", "off"] {
+        for s in ["designed", "milled"] {
+            assert!(t[v][s]["w1_exact_deg"].as_f64().unwrap() > 0.0, "{v}.{s}");
+            assert!(t[v][s]["central_excess"].is_number(), "{v}.{s}");
+        }
+        assert!(t[v]["minutes"].as_f64().unwrap() > 0.0);
+    }
+    // The tile's own figures are the "on" ones; the tool-blind arrangement is another.
+    assert_eq!(t["on"]["milled"]["l1"], on["fidelity"]["milled"]["l1"]);
+    assert_eq!(t["on"]["depth_mm"], on["metrics"]["depth_mm"]);
+    assert_ne!(t["on"]["A_v"], t["off"]["A_v"]);
+    assert!(ws
+        .out("small")
+        .join("spiral/sim-milled-tool-blind.png")
+        .exists());
+
+    edit(
+        &p,
+        "slope_limit_deg = 65.0",
+        "slope_limit_deg = 65.0\ntool_aware = false",
+    );
+    let r = build_json(&p, &[], &[]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(
+        r.statuses("spiral")["arrange"],
+        "fresh",
+        "the comparison's chain is reused"
+    );
+    assert!(r.statuses("spiral~tool-blind").is_empty());
+    let off = report(&ws);
+    assert!(off["tool_aware"]["on"].is_null());
+    assert_eq!(off["tool_aware"]["off"], t["off"]);
+    assert_eq!(off["metrics"]["A_v"], t["off"]["A_v"]);
+
+    // A depth below what either arrangement reaches by itself is met by both.
+    let natural = t["on"]["depth_mm"]
+        .as_f64()
+        .unwrap()
+        .min(t["off"]["depth_mm"].as_f64().unwrap());
+    let limit = (0.8 * natural * 1000.0).round() / 1000.0;
+    edit(
+        &p,
+        "tool_aware = false",
+        &format!("tool_aware = true\nmax_depth = {limit}"),
+    );
+    let r = build_json(&p, &[], &[]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let d = report(&ws);
+    for v in ["on", "off"] {
+        let depth = d["tool_aware"][v]["depth_mm"].as_f64().unwrap();
+        assert!(depth <= limit && depth > 0.0, "{v}: {depth} vs {limit}");
+    }
+
+    // No arrangement fits a facet that alone spans more: exit 2 at the key, saying how much.
+    edit(&p, &format!("max_depth = {limit}"), "max_depth = 0.01");
+    let r = build_json(&p, &[], &[]);
+    assert_eq!(r.code, 2, "{}", r.stdout);
+    let diag = r
+        .events
+        .iter()
+        .find(|e| e["reason"] == "diagnostic")
+        .expect("a diagnostic");
+    assert_eq!(diag["key"], "design.max_depth");
+    assert!(diag["line"].as_u64().unwrap() > 0);
+    assert!(diag["message"].as_str().unwrap().contains("needs at least"));
+    assert_eq!(
+        report(&ws),
+        d,
+        "a failed build leaves the outputs as they were"
+    );
+}

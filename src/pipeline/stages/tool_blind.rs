@@ -10,6 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::failed;
+use crate::design::arrange::{ToolSection, ToolTerm, Weights};
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, GcodeOut, Integrated, SimOut};
@@ -19,7 +20,6 @@ use crate::pipeline::stages::machining::ToolpathStage;
 use crate::pipeline::stages::report::fidelity;
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::preview::images as im;
-use crate::design::arrange::{ToolSection, ToolTerm, Weights};
 use crate::project::model::{ToolDef, Units};
 use crate::project::Sourced;
 use crate::report::model as rm;

@@ -6,7 +6,6 @@
 //! k×k blocks, each a smaller dome made of an even share of every slope, keeps the order
 //! (and the rows' closure) and divides the depth by about k, at the price of k seams per row.
 
-use super::random_arrangement;
 use crate::design::integrate::{integrate, IntegrateMethod};
 use crate::types::{Samples, SlopeField};
 
@@ -104,7 +103,16 @@ pub fn domes_for_depth(
     max_depth_mm: f64,
     method: IntegrateMethod,
 ) -> Option<(u32, f64)> {
-    let base = random_arrangement(samples, w, h, 0);
+    // The samples in their given order (the start depends only on their slopes; the order
+    // breaks ties), padded with zero slopes like the annealing's.
+    let n = w * h;
+    let slope = |k: usize, axis: usize| samples.slopes.get(k).map_or(0.0, |s| s[axis]);
+    let base = SlopeField {
+        w,
+        h,
+        p: (0..n).map(|k| slope(k, 0)).collect(),
+        q: (0..n).map(|k| slope(k, 1)).collect(),
+    };
     let most = (w.min(h) / 4).max(1) as u32;
     (1..=most).find_map(|k| {
         let f = integrate(&start_field(&base, k), facet_size_mm, method);
@@ -116,6 +124,7 @@ pub fn domes_for_depth(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::design::arrange::random_arrangement;
     use crate::design::arrange::tests::random_samples;
 
     #[test]

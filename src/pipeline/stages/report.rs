@@ -6,14 +6,14 @@ use serde::Serialize;
 use crate::design::target_spec::TargetSpec;
 use crate::engine::{InputSet, Stage, StageCtx, StageError};
 use crate::inputs;
-use crate::pipeline::artifacts::{ReportOut, SimOut};
+use crate::pipeline::artifacts::ReportOut;
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::{
     ArrangeStage, DeconvolveStage, IntegrateStage, RecenterStage, SampleStage, TargetStage,
 };
 use crate::pipeline::stages::machining::{SurfaceStage, ToolpathStage};
 use crate::pipeline::stages::outputs::ImagesStage;
-use crate::pipeline::stages::tool_blind::{self, ToolBlindParams, ToolBlindStage};
+use crate::pipeline::stages::tool_blind::{self, fidelity, ToolBlindParams, ToolBlindStage};
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::pipeline::stages::w1_to_target::W1ToTargetStage;
 use crate::project::model::{DialectDef, SampleMethodDef, ToolDef, Units};
@@ -152,29 +152,6 @@ fn tool(def: &ToolDef, mm: f64) -> rm::Tool {
             flute_length_mm,
         },
     }
-}
-
-pub(crate) fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::Fidelity> {
-    let (fd, res) = (s.fidelity.as_ref()?, s.result.as_ref()?);
-    Some(rm::Fidelity {
-        w1_deg: fd.w1_deg,
-        w1_to_target_deg,
-        w1_exact_deg: fd.w1_exact_deg,
-        l1: fd.l1,
-        l1_noise_floor: fd.l1_noise_floor,
-        outside_fraction: fd.outside_fraction,
-        central_energy: fd.central_energy,
-        reference_central_energy: fd.reference_central_energy,
-        central_excess: fd.central_excess,
-        reference_dropped: fd.reference_dropped,
-        masked: res.masked,
-        truncated: res.truncated,
-        support_energy: fd.support_energy,
-        multi_bounce_fraction: fd.multi_bounce_fraction,
-        reflected: res.reflected,
-        absorbed: res.absorbed,
-        rays: res.rays,
-    })
 }
 
 /// The report of one tile (DESIGN.md §4's keys and more).

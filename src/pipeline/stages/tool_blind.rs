@@ -17,7 +17,6 @@ use crate::pipeline::artifacts::{Arranged, GcodeOut, Integrated, SimOut};
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::{ArrangeStage, IntegrateStage};
 use crate::pipeline::stages::machining::ToolpathStage;
-use crate::pipeline::stages::report::fidelity;
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::preview::images as im;
 use crate::project::model::{ToolDef, Units};
@@ -92,6 +91,30 @@ pub fn variant(
         tool_miscut: measured.t,
         domes: arranged.domes,
     }
+}
+
+/// A simulation's figures as the report states them (`fidelity.*` and `tool_aware.*.*`).
+pub(crate) fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::Fidelity> {
+    let (fd, res) = (s.fidelity.as_ref()?, s.result.as_ref()?);
+    Some(rm::Fidelity {
+        w1_deg: fd.w1_deg,
+        w1_to_target_deg,
+        w1_exact_deg: fd.w1_exact_deg,
+        l1: fd.l1,
+        l1_noise_floor: fd.l1_noise_floor,
+        outside_fraction: fd.outside_fraction,
+        central_energy: fd.central_energy,
+        reference_central_energy: fd.reference_central_energy,
+        central_excess: fd.central_excess,
+        reference_dropped: fd.reference_dropped,
+        masked: res.masked,
+        truncated: res.truncated,
+        support_energy: fd.support_energy,
+        multi_bounce_fraction: fd.multi_bounce_fraction,
+        reflected: res.reflected,
+        absorbed: res.absorbed,
+        rays: res.rays,
+    })
 }
 
 impl Stage for ToolBlindStage {

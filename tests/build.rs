@@ -53,7 +53,11 @@ fn edits_rerun_exactly_the_stages_that_read_them() {
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(
         r.built("spiral"),
-        vec!["report".to_string(), "toolpath".to_string()]
+        vec![
+            "report".to_string(),
+            "tool-blind".to_string(),
+            "toolpath".to_string()
+        ]
     );
     let why = r.explain("spiral", "toolpath").join("\n");
     assert!(why.contains("machine.feed: 228.6 → 300.0"), "{why}");
@@ -63,7 +67,11 @@ fn edits_rerun_exactly_the_stages_that_read_them() {
     let r = build_json(&p, &[], &[]);
     assert_eq!(
         r.built("spiral"),
-        vec!["report".to_string(), "toolpath".to_string()]
+        vec![
+            "report".to_string(),
+            "tool-blind".to_string(),
+            "toolpath".to_string()
+        ]
     );
     assert!(r
         .explain("spiral", "toolpath")

@@ -110,15 +110,22 @@ struct Variant {
     toolpath: Artifact<ToolpathStage>,
     simulate: Artifact<SimulateStage>,
     simulate_milled: Artifact<SimulateMilledStage>,
+    w1_to_target: Artifact<W1ToTargetStage>,
 }
 
 /// The comparison's tool-blind chain (issue 12): `arrange` with the tool-blind parameters
 /// on the same samples, and the stages the report's figures need after it.
 fn tool_blind_chain(
     w: &Wire,
-    sample: &Artifact<SampleStage>,
+    design: (
+        &Artifact<TargetStage>,
+        &Artifact<DeconvolveStage>,
+        &Artifact<RecenterStage>,
+        &Artifact<SampleStage>,
+    ),
     reference: &Artifact<ReferenceStage>,
 ) -> Result<Variant, TileFailure> {
+    let (target, deconvolve, recenter, sample) = design;
     let params = ArrangeParams::from_tile(w.cx).tool_blind();
     let arrange = w.eval_with::<ArrangeStage>(&params, ArrangeIn { sample })?;
     let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
@@ -148,12 +155,22 @@ fn tool_blind_chain(
         },
     );
     let (toolpath, simulate_milled) = machining?;
+    let simulate = simulate?;
+    let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
+        target,
+        deconvolve,
+        recenter,
+        sample,
+        simulate: &simulate,
+        simulate_milled: &simulate_milled,
+    })?;
     Ok(Variant {
         arrange,
         integrate,
         toolpath,
-        simulate: simulate?,
+        simulate,
         simulate_milled,
+        w1_to_target,
     })
 }
 
@@ -270,7 +287,11 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
             cx,
             label: &blind_label,
         };
-        Some(tool_blind_chain(&wb, &sample, &reference)?)
+        Some(tool_blind_chain(
+            &wb,
+            (&target, &deconvolve, &recenter, &sample),
+            &reference,
+        )?)
     } else {
         None
     };
@@ -281,6 +302,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
             toolpath: &b.toolpath,
             simulate: &b.simulate,
             simulate_milled: &b.simulate_milled,
+            w1_to_target: &b.w1_to_target,
         },
         None => ToolBlindIn {
             arrange: &arrange,
@@ -288,6 +310,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
             toolpath: &toolpath,
             simulate: &simulate,
             simulate_milled: &simulate_milled,
+            w1_to_target: &w1_to_target,
         },
     })?;
 

@@ -180,6 +180,7 @@ fn tile_report(p: &ReportParams, i: &ReportIn) -> Result<TileReport, StageError>
             &gcode,
             &simulated,
             &simulated_milled,
+            &w1,
         )
     });
     let f = &integrated.facets;

@@ -18,10 +18,12 @@ use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::{ArrangeStage, IntegrateStage};
 use crate::pipeline::stages::machining::ToolpathStage;
 use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
+use crate::pipeline::stages::w1_to_target::W1ToTargetStage;
 use crate::preview::images as im;
 use crate::project::model::{ToolDef, Units};
 use crate::project::Sourced;
 use crate::report::model as rm;
+use crate::target_w1::W1ToTarget;
 
 /// The as-milled reflection of the tool-blind arrangement, beside the tile's `sim-milled.png`.
 pub const BLIND_MILLED_PNG: &str = "sim-milled-tool-blind.png";
@@ -53,6 +55,7 @@ inputs! {
         toolpath: ToolpathStage,
         simulate: SimulateStage,
         simulate_milled: SimulateMilledStage,
+        w1_to_target: W1ToTargetStage,
     }
 }
 
@@ -71,6 +74,7 @@ pub fn variant(
     gcode: &GcodeOut,
     simulate: &SimOut,
     simulate_milled: &SimOut,
+    w1: &W1ToTarget,
 ) -> rm::Variant {
     let tool = params.tool.to_tool(params.units.mm());
     let weights = Weights {
@@ -82,8 +86,8 @@ pub fn variant(
     };
     let measured = crate::design::arrange::energies(&arranged.annealed.field, &weights);
     rm::Variant {
-        designed: fidelity(simulate, None),
-        milled: fidelity(simulate_milled, None),
+        designed: fidelity(simulate, w1.simulate_deg),
+        milled: fidelity(simulate_milled, w1.simulate_milled_deg),
         depth_mm: integrated.metrics.depth_mm,
         minutes: gcode.stats.minutes_total,
         a_v: integrated.metrics.a_v,
@@ -121,6 +125,7 @@ impl Stage for ToolBlindStage {
     const NAME: &'static str = "tool-blind";
     const VERSION: u32 = 1;
     type Params = ToolBlindParams;
+    // (w1-to-target of the same chain, so the fidelity fields match `fidelity`'s.)
     type Inputs<'a> = ToolBlindIn<'a>;
     type Output = BlindOut;
     fn run(p: &ToolBlindParams, i: &ToolBlindIn, _: &StageCtx) -> Result<BlindOut, StageError> {
@@ -132,6 +137,7 @@ impl Stage for ToolBlindStage {
             &*i.toolpath.value()?,
             &*i.simulate.value()?,
             &milled,
+            &*i.w1_to_target.value()?,
         );
         let milled_png = match &milled.result {
             Some(r) => Some(

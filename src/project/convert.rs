@@ -96,6 +96,11 @@ impl MaterialDef {
     }
 }
 
+/// Default weight of the tool term. Measured on the spiral (issue 12): 0.01 barely moves the
+/// as-milled figures, 0.3 gives A_v 0.042 with V 269 and the lowest as-milled central
+/// excess, 1.0 lowers A_v further (0.033) but raises V to 365.
+pub const DEFAULT_W_TOOL: f64 = 0.3;
+
 impl ArrangementDef {
     /// Annealing weights: glint's defaults where the file sets nothing.
     pub fn weights(&self) -> arrange::Weights {
@@ -104,6 +109,17 @@ impl ArrangementDef {
             w.w_v = v;
         }
         w
+    }
+
+    /// The weights with the tool term of `tool` on facets of `facet_size_mm` (issue 12).
+    pub fn tool_aware_weights(&self, tool: &Tool, facet_size_mm: f64) -> arrange::Weights {
+        arrange::Weights {
+            tool: Some(arrange::ToolTerm {
+                weight: self.w_tool.unwrap_or(DEFAULT_W_TOOL),
+                section: arrange::ToolSection::of(tool, facet_size_mm),
+            }),
+            ..self.weights()
+        }
     }
 
     /// Annealing schedule: glint's defaults where the file sets nothing. The drift check

@@ -7,10 +7,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use clap::{Parser, Subcommand, ValueEnum};
-use indicatif::{HumanBytes, MultiProgress, ProgressBar, ProgressStyle};
+use indicatif::HumanBytes;
 
 use glint::build::{self, BuildOptions, BuildSummary};
-use glint::engine::{Event, Sink, Status};
+use glint::engine::{Event, Sink};
 use glint::project;
 
 /// glint compiles a reflectance design (a TOML project) into a surface you can mill:
@@ -64,7 +64,17 @@ enum Command {
     /// Build every tile: G-code, glTF preview, report.
     Build(BuildArgs),
     /// Rebuild on every save of the project file or a file it references.
-    Watch(BuildArgs),
+    Watch {
+        #[command(flatten)]
+        args: BuildArgs,
+        /// Serve the output folder with a page that follows the builds, on ADDR
+        /// (default 127.0.0.1:7878). Loopback only, unless 0.0.0.0:PORT is given explicitly.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = glint::serve::DEFAULT_ADDR)]
+        serve: Option<String>,
+        /// With --serve: open the page in the browser.
+        #[arg(long, requires = "serve")]
+        open: bool,
+    },
     /// Parse and validate the project file only.
     Check { project: PathBuf },
     /// Print the stage graph as Graphviz DOT, marking stages fresh or stale.
@@ -153,12 +163,23 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cli.command {
         Command::Build(args) => Ok(cmd_build(&args)),
-        Command::Watch(args) => Ok(glint::watch::watch(
-            &args.project,
-            &watch_options(&args),
-            args.message_format == MessageFormat::Json,
-            args.explain,
-        )),
+        Command::Watch { args, serve, open } => {
+            let serve = match serve.as_deref().map(glint::serve::parse_addr) {
+                None => None,
+                Some(Ok(addr)) => Some(glint::watch::ServeOptions { addr, open }),
+                Some(Err(e)) => {
+                    eprintln!("error: --serve: {e}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            Ok(glint::watch::watch(
+                &args.project,
+                &watch_options(&args),
+                args.message_format == MessageFormat::Json,
+                args.explain,
+                serve,
+            ))
+        }
         Command::Check { project } => match project::load(&project) {
             Ok(p) => {
                 println!(
@@ -364,7 +385,7 @@ fn cmd_build(args: &BuildArgs) -> ExitCode {
     let sink: Box<dyn Sink> = if json {
         Box::new(JsonSink::default())
     } else {
-        Box::new(HumanSink::new(args.explain))
+        Box::new(glint::progress::HumanSink::new(args.explain, true))
     };
     let cancel = Arc::new(AtomicBool::new(false));
     match build::build(&project, &watch_options(args), sink.as_ref(), cancel) {
@@ -466,115 +487,5 @@ impl Sink for JsonSink {
         let mut o = std::io::stdout().lock();
         let _ = writeln!(o, "{line}");
         let _ = o.flush();
-    }
-}
-
-/// Progress bars for long stages, explain lines, failures; on stderr.
-struct HumanSink {
-    multi: MultiProgress,
-    bars: Mutex<std::collections::BTreeMap<(String, String), ProgressBar>>,
-    explain: bool,
-}
-
-impl HumanSink {
-    fn new(explain: bool) -> Self {
-        HumanSink {
-            multi: MultiProgress::new(),
-            bars: Mutex::new(Default::default()),
-            explain,
-        }
-    }
-}
-
-impl HumanSink {
-    /// A line above the progress bars; straight to stderr when there are no bars (not a
-    /// terminal), where `MultiProgress::println` would print nothing.
-    fn say(&self, line: String) {
-        if self.multi.is_hidden() {
-            eprintln!("{line}");
-        } else {
-            let _ = self.multi.println(line);
-        }
-    }
-}
-
-impl Sink for HumanSink {
-    fn event(&self, e: &Event) {
-        match e {
-            Event::StageStarted { tile, stage } => {
-                let bar = self.multi.add(ProgressBar::new(1000));
-                bar.set_style(
-                    ProgressStyle::with_template(
-                        "{prefix:>12} {msg:<14} [{bar:30}] {percent:>3}% {elapsed}",
-                    )
-                    .unwrap_or_else(|_| ProgressStyle::default_bar())
-                    .progress_chars("=> "),
-                );
-                bar.set_prefix(tile.clone());
-                bar.set_message(stage.clone());
-                self.bars
-                    .lock()
-                    .expect("bars")
-                    .insert((tile.clone(), stage.clone()), bar);
-            }
-            Event::Stage {
-                tile,
-                stage,
-                status,
-                ms,
-                explain,
-                ..
-            } => {
-                if let Some(bar) = self
-                    .bars
-                    .lock()
-                    .expect("bars")
-                    .remove(&(tile.clone(), stage.clone()))
-                {
-                    bar.finish_and_clear();
-                }
-                if *status == Status::Built {
-                    let line = format!("{:>12} {tile}/{stage} ({:.0} ms)", "built", ms);
-                    self.say(line);
-                    if self.explain {
-                        for why in explain {
-                            self.say(format!("{:>12}   because {why}", ""));
-                        }
-                    }
-                }
-            }
-            Event::CacheCorrupt {
-                tile,
-                stage,
-                object,
-            } => {
-                self.say(format!(
-                    "{:>12} {tile}/{stage}: cache object {}… failed its hash check; rebuilding",
-                    "warning",
-                    &object[..12]
-                ));
-            }
-            Event::StageFailed {
-                tile,
-                stage,
-                message,
-            } => {
-                self.say(format!(
-                    "{:>12} tile `{tile}`, stage `{stage}`: {message}",
-                    "error"
-                ));
-            }
-        }
-    }
-
-    fn progress(&self, tile: &str, stage: &str, f: f64) {
-        if let Some(bar) = self
-            .bars
-            .lock()
-            .expect("bars")
-            .get(&(tile.to_string(), stage.to_string()))
-        {
-            bar.set_position((f.clamp(0.0, 1.0) * 1000.0) as u64);
-        }
     }
 }

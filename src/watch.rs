@@ -10,6 +10,9 @@
 //!   state once the old one has stopped.
 //! - A bad edit prints its diagnostics and keeps the last good outputs; Ctrl-C cancels the
 //!   running build and exits; outputs are only ever replaced atomically.
+//! - In a terminal, long stages show the same progress bars as `build` ([`HumanSink`]).
+//! - `--serve` serves the output folder with a page that follows the builds
+//!   ([`crate::serve`]): the loop tells its [`Live`] state what runs and what failed.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
@@ -25,7 +28,9 @@ use notify_debouncer_full::new_debouncer;
 
 use crate::build::{self, BuildOptions, BuildSummary};
 use crate::engine::{Event, Sink, Status};
+use crate::progress::HumanSink;
 use crate::project;
+use crate::serve::{Live, Server};
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
@@ -41,15 +46,39 @@ fn install_sigint() {
     }
 }
 
-/// Prints stage events as JSON lines, or collects the names of rebuilt stages.
+/// Prints stage events as JSON lines or progress bars, collects the names of rebuilt
+/// stages, and tells the served page which stage runs.
 struct WatchSink {
     json: bool,
     explain: bool,
     built: std::sync::Mutex<Vec<String>>,
+    bars: Option<HumanSink>,
+    live: Option<Arc<Live>>,
 }
 
 impl Sink for WatchSink {
+    fn progress(&self, tile: &str, stage: &str, fraction: f64) {
+        if let Some(b) = &self.bars {
+            b.progress(tile, stage, fraction);
+        }
+        if let Some(l) = &self.live {
+            l.stage_progress(tile, stage, fraction);
+        }
+    }
+
     fn event(&self, e: &Event) {
+        if let Some(b) = &self.bars {
+            b.event(e);
+        }
+        if let Some(l) = &self.live {
+            match e {
+                Event::StageStarted { tile, stage } => l.stage_started(tile, stage),
+                Event::Stage { tile, stage, .. } | Event::StageFailed { tile, stage, .. } => {
+                    l.stage_done(tile, stage)
+                }
+                Event::CacheCorrupt { .. } => {}
+            }
+        }
         if let Event::Stage {
             tile,
             stage,
@@ -83,14 +112,28 @@ fn println_flush(s: &str) {
 /// The build in progress: its thread (returning the summary and the rebuilt stages), its
 /// cancellation flag and when it started.
 struct Running {
-    handle: std::thread::JoinHandle<Option<(BuildSummary, Vec<String>)>>,
+    handle: std::thread::JoinHandle<Result<(BuildSummary, Vec<String>), String>>,
     cancel: Arc<AtomicBool>,
     started: Instant,
 }
 
+/// `--serve`: where to listen (checked by [`crate::serve::parse_addr`]) and whether to
+/// open a browser on the page.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    pub addr: std::net::SocketAddr,
+    pub open: bool,
+}
+
 /// Run the watch loop until Ctrl-C. Exit code 0 on a clean stop, 2 when the project file
-/// cannot be watched at all.
-pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool) -> ExitCode {
+/// cannot be watched at all or the server cannot listen.
+pub fn watch(
+    project_path: &Path,
+    opts: &BuildOptions,
+    json: bool,
+    explain: bool,
+    serve: Option<ServeOptions>,
+) -> ExitCode {
     install_sigint();
     let project_path =
         std::path::absolute(project_path).unwrap_or_else(|_| project_path.to_path_buf());
@@ -122,6 +165,31 @@ pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool
         "watching {} (Ctrl-C to stop)",
         project_path.display()
     ));
+    let live = serve.as_ref().map(|_| Arc::new(Live::new()));
+    // Kept alive for the whole loop; dropping it stops the server.
+    let _server = match (&serve, &live) {
+        (Some(s), Some(live)) => match Server::start(s.addr, live.clone()) {
+            Ok(server) => {
+                let url = format!("http://{}/", server.addr);
+                if !server.addr.ip().is_loopback() {
+                    status(&format!(
+                        "warning: serving on {} is reachable from the network",
+                        server.addr
+                    ));
+                }
+                status(&format!("serving {url}"));
+                if s.open {
+                    open_browser(&url, &status);
+                }
+                Some(server)
+            }
+            Err(e) => {
+                status(&format!("error: {e}"));
+                return ExitCode::from(2);
+            }
+        },
+        _ => None,
+    };
 
     loop {
         if INTERRUPTED.load(Ordering::SeqCst) {
@@ -137,8 +205,19 @@ pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool
             let Running {
                 handle, started, ..
             } = running.take().expect("running");
-            if let Ok(Some((summary, built))) = handle.join() {
-                report(&summary, &built, started, json, &mut last_figures);
+            match handle.join() {
+                Ok(Ok((summary, built))) => {
+                    if let Some(l) = &live {
+                        l.finished(&summary);
+                    }
+                    report(&summary, &built, started, json, &mut last_figures);
+                }
+                Ok(Err(e)) => {
+                    if let Some(l) = &live {
+                        l.build_error(e);
+                    }
+                }
+                Err(_) => {}
             }
         }
         // Start the next build when nothing runs.
@@ -175,20 +254,26 @@ pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool
                             }
                         }
                     }
+                    if let Some(l) = &live {
+                        l.building(&ignored[0]);
+                    }
                     let cancel = Arc::new(AtomicBool::new(false));
                     let opts = opts.clone();
                     let c2 = cancel.clone();
+                    let live = live.clone();
                     let handle = std::thread::spawn(move || {
                         let sink = WatchSink {
                             json,
                             explain,
                             built: std::sync::Mutex::new(Vec::new()),
+                            bars: (!json).then(|| HumanSink::new(false, false)),
+                            live,
                         };
                         match build::build(&p, &opts, &sink, c2) {
-                            Ok(s) => Some((s, sink.built.into_inner().unwrap_or_default())),
+                            Ok(s) => Ok((s, sink.built.into_inner().unwrap_or_default())),
                             Err(e) => {
                                 eprintln!("error: {e}");
-                                None
+                                Err(e.to_string())
                             }
                         }
                     });
@@ -199,6 +284,9 @@ pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool
                     });
                 }
                 Err(e) => {
+                    if let Some(l) = &live {
+                        l.diagnostic(e.to_string());
+                    }
                     if json {
                         for d in &e.0 {
                             println_flush(&d.to_json().to_string());
@@ -247,6 +335,26 @@ pub fn watch(project_path: &Path, opts: &BuildOptions, json: bool, explain: bool
                 return ExitCode::from(1);
             }
         }
+    }
+}
+
+/// Open `url` in the desktop's browser; a failure is a warning, the server keeps running.
+fn open_browser(url: &str, status: &dyn Fn(&str)) {
+    let opener = if cfg!(target_os = "macos") {
+        "open"
+    } else if cfg!(windows) {
+        "explorer"
+    } else {
+        "xdg-open"
+    };
+    let spawned = std::process::Command::new(opener)
+        .arg(url)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn();
+    if let Err(e) = spawned {
+        status(&format!("warning: cannot open a browser ({opener}): {e}"));
     }
 }
 

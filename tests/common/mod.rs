@@ -256,3 +256,30 @@ pub fn parabolic_half_slope(x: f64, y: f64, extent_deg: f64) -> [f64; 2] {
     let rho = 2.0 * mu / (1.0 - mu * mu);
     [-rho / mu * mx, -rho / mu * my]
 }
+
+/// One HTTP/1.1 GET over a plain socket, the request target sent byte for byte as given
+/// (no client normalises `/../` away). Returns the status code and the body.
+pub fn http_get(addr: &str, target: &str) -> (u16, String) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+        .unwrap();
+    write!(
+        s,
+        "GET {target} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).expect("read response");
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let code = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = match text.find("\r\n\r\n") {
+        Some(i) => text[i + 4..].to_string(),
+        None => String::new(),
+    };
+    (code, body)
+}

@@ -18,7 +18,7 @@ for html in "$out"/*/*/report.html; do
   fi
   [ -s "$shot" ] || { echo "FAILED: no screenshot of $html"; fail=1; }
   # Every image the page names must exist beside it.
-  for img in $(grep -o 'src="[^"]*"' "$html" | sed 's/src="//;s/"$//'); do
+  for img in $(grep -o -E '(src|href)="[^"#]*\.(png|svg)"' "$html" | sed -E 's/^(src|href)="//;s/"$//'); do
     [ -f "$(dirname "$html")/$img" ] || { echo "FAILED: $html names missing $img"; fail=1; }
   done
   [ "$fail" = "$before" ] && echo "ok $html → $shot"

@@ -126,7 +126,7 @@ fn the_served_page_follows_edits_shows_diagnostics_and_stays_in_its_folder() {
     let (code, before) = s.get(page);
     assert_eq!(code, 200);
     let first = build_id(&before);
-    let (code, png) = s.get("/spiral/energy.png");
+    let (code, png) = s.get("/spiral/mfd.png");
     assert_eq!(code, 200);
     assert!(png.starts_with("\u{FFFD}PNG"), "a figure is served as is");
 

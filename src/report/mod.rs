@@ -6,6 +6,7 @@
 //! build to build. It reads the report's fields, not JSON keys: a renamed field fails to
 //! compile instead of rendering as a blank.
 
+pub mod figure;
 pub mod model;
 
 use std::collections::BTreeMap;
@@ -18,6 +19,10 @@ pub struct Figure {
     pub file: String,
     pub title: String,
     pub caption: String,
+    /// The axes and colour bar the page numbers the image with; `None` for a figure that
+    /// carries its own (an SVG plot).
+    #[serde(default)]
+    pub scale: Option<figure::Scale>,
 }
 
 /// Escape text for HTML.
@@ -32,7 +37,7 @@ const STYLE: &str = "body{font:15px/1.45 system-ui,-apple-system,'Segoe UI',sans
 h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.2em;margin-top:2em;border-bottom:1px solid #ddd}\
 .sub{color:#666}.figs{display:grid;grid-template-columns:repeat(auto-fill,minmax(340px,1fr));gap:1.2em}\
 figure{margin:0;background:#fff;border:1px solid #e3e3e3;border-radius:6px;padding:.6em}\
-figure img{width:100%;height:auto;image-rendering:pixelated;display:block}\
+figure img,figure svg.fig{width:100%;height:auto;image-rendering:pixelated;display:block}\
 figcaption{font-size:.9em;color:#333;margin-top:.4em}figcaption b{display:block}\
 table{border-collapse:collapse;background:#fff}td,th{border:1px solid #e3e3e3;padding:.25em .6em;text-align:left}\
 td.n{text-align:right;font-variant-numeric:tabular-nums}pre{background:#fff;border:1px solid #e3e3e3;padding:.8em;overflow:auto}\
@@ -195,10 +200,12 @@ pub fn tile_html(report: &TileReport, figures: &[Figure], excerpt: &str) -> Stri
 
     h.push_str("<h2>Stages</h2>\n<div class=\"figs\">\n");
     for f in figures {
+        let picture = match &f.scale {
+            Some(s) => figure::framed(&f.file, &f.title, s),
+            None => format!("<img src=\"{}\" alt=\"{}\">", esc(&f.file), esc(&f.title)),
+        };
         h.push_str(&format!(
-            "<figure><img src=\"{}\" alt=\"{}\"><figcaption><b>{}</b>{}</figcaption></figure>\n",
-            esc(&f.file),
-            esc(&f.title),
+            "<figure>{picture}<figcaption><b>{}</b>{}</figcaption></figure>\n",
             esc(&f.title),
             esc(&f.caption)
         ));

@@ -101,10 +101,10 @@ pub fn milled() -> Caption {
 
 pub fn energy(a: &arrange::Annealed) -> Caption {
     caption(
-        "energy.png",
+        "energy.svg",
         "Annealing energy",
         format!(
-            "E against proposals (log scale): {} proposals, {} accepted.",
+            "E (solid, left log axis) and the schedule's temperature T (dashed, right log axis) against proposals: {} proposals, {} accepted.",
             a.proposals, a.accepted
         ),
     )

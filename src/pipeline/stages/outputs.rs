@@ -17,6 +17,7 @@ use crate::pipeline::stages::verify::{SimulateMilledStage, SimulateStage};
 use crate::preview::glb::{self, Finish};
 use crate::preview::images as im;
 use crate::project::Sourced;
+use crate::report::figure::{Axis, ColourBar, Ramp, Scale};
 
 /// The glTF preview: the designed tile, tiled, with the as-milled surface beside it.
 pub struct PreviewStage;
@@ -94,8 +95,10 @@ impl Files {
         &mut self,
         c: Caption,
         png: Result<im::ScaledPng, crate::preview::PreviewError>,
+        numbers: Numbers,
     ) -> Result<(), StageError> {
         let png = png.map_err(failed)?;
+        let scale = numbers.scale(png.min, png.max);
         let caption = c
             .text
             .replace("{range}", &format!("{:.3} to {:.3}", png.min, png.max));
@@ -105,15 +108,99 @@ impl Files {
             file: c.file,
             title: c.title,
             caption,
+            scale: Some(scale),
+        });
+        Ok(())
+    }
+
+    /// A figure drawn as SVG text (a plot with its own numbered axes).
+    fn add_svg(
+        &mut self,
+        c: Caption,
+        svg: Result<(String, [f64; 2]), crate::preview::PreviewError>,
+    ) -> Result<(), StageError> {
+        let (svg, range) = svg.map_err(failed)?;
+        self.ranges.insert(c.file.clone(), range);
+        self.files.push((c.file.clone(), svg.into_bytes()));
+        self.figures.push(crate::report::Figure {
+            file: c.file,
+            title: c.title,
+            caption: c.text,
+            scale: None,
         });
         Ok(())
     }
 }
 
+/// How a PNG figure is numbered: its axes, and its colour bar's label and ramp (the bar's
+/// range is the one the image was scaled to).
+struct Numbers {
+    x: Option<Axis>,
+    y: Option<Axis>,
+    bar: Option<(&'static str, Ramp, bool)>,
+}
+
+impl Numbers {
+    fn scale(self, min: f64, max: f64) -> Scale {
+        let bar = self.bar.map(|(label, ramp, sqrt)| ColourBar {
+            label: label.into(),
+            min,
+            max,
+            ramp,
+            sqrt,
+        });
+        Scale {
+            x: self.x,
+            y: self.y,
+            bar,
+        }
+    }
+
+    /// A distribution on the parabolic map of reflected directions, [−e, e]², v up.
+    fn map(extent: f64, bar: (&'static str, Ramp, bool)) -> Numbers {
+        let axis = |l: &str| Axis {
+            label: l.into(),
+            from: -extent,
+            to: extent,
+        };
+        Numbers {
+            x: Some(axis(
+                "u, parabolic map of the reflected direction (unitless)",
+            )),
+            y: Some(axis("v (unitless)")),
+            bar: Some(bar),
+        }
+    }
+
+    /// A picture over the tile, x and y in mm from its corner.
+    fn tile(w_mm: f64, h_mm: f64, bar: Option<(&'static str, Ramp, bool)>) -> Numbers {
+        Numbers {
+            x: Some(Axis {
+                label: "x (mm)".into(),
+                from: 0.0,
+                to: w_mm,
+            }),
+            y: Some(Axis {
+                label: "y (mm)".into(),
+                from: 0.0,
+                to: h_mm,
+            }),
+            bar,
+        }
+    }
+}
+
+const MASS: (&str, Ramp, bool) = (
+    "mass per cell (fraction of the total)",
+    Ramp::Inferno,
+    false,
+);
+
 impl Stage for ImagesStage {
     const NAME: &'static str = "images";
     // 3: the simulation captions quote exact W1, noise floor, excess, outside (issue 11).
-    const VERSION: u32 = 3;
+    // 4: the energy trace is energy.svg, numbered axes and the temperature (issue 17).
+    const VERSION: u32 = 4;
     type Params = ();
     type Inputs<'a> = ImagesIn<'a>;
     type Output = Files;
@@ -130,31 +217,57 @@ impl Stage for ImagesStage {
         out.add(
             captions::target(&target),
             im::distribution_png(&target.grid, None, px),
+            Numbers::map(target.grid.extent, MASS),
         )?;
         out.add(
             captions::mfd(&deconv),
             im::distribution_png(&deconv.mfd, None, px),
+            Numbers::map(deconv.mfd.extent, MASS),
         )?;
         out.add(
             captions::samples(&samples),
             im::distribution_png(&rec.mfd, Some(&samples.samples.slopes), px),
+            Numbers::map(rec.mfd.extent, MASS),
         )?;
+        let f = &integrated.facets;
+        let (tw, th) = (f.w as f64 * f.facet_size_mm, f.h as f64 * f.facet_size_mm);
+        // Hue and saturation encode a direction and a size: a wheel, not a bar; the
+        // caption says how to read them.
+        let slope = None;
         out.add(
             captions::arrangement(&arranged.annealed.energies),
             im::arrangement_png(&arranged.annealed.field, 12),
+            Numbers::tile(tw, th, slope),
         )?;
         out.add(
             captions::random_arrangement(&arranged.random_energies),
             im::arrangement_png(&arranged.random, 12),
+            Numbers::tile(tw, th, slope),
         )?;
+        // The relief figures carry a colour ramp strip of their own beside the relief, so
+        // only the bar is numbered here, not the axes.
+        let height = ("height (mm)", Ramp::Inferno, false);
         out.add(
             captions::heights(&integrated.metrics),
             im::heights_png(&integrated.facets, px),
+            Numbers {
+                x: None,
+                y: None,
+                bar: Some(height),
+            },
         )?;
-        out.add(captions::milled(), im::raster_png(&milled, px))?;
         out.add(
+            captions::milled(),
+            im::raster_png(&milled, px),
+            Numbers {
+                x: None,
+                y: None,
+                bar: Some(height),
+            },
+        )?;
+        out.add_svg(
             captions::energy(&arranged.annealed),
-            im::trace_png(&arranged.annealed.trace, 480, 240),
+            im::trace_svg(&arranged.annealed.trace, 480.0, 260.0),
         )?;
         let reference = i.reference.value()?;
         for (which, art) in [
@@ -165,12 +278,29 @@ impl Stage for ImagesStage {
                 out.add(
                     captions::simulated(which, r, f),
                     im::distribution_png(&r.exit, None, px),
+                    Numbers::map(r.exit.extent, MASS),
                 )?;
                 out.add(
                     captions::difference(which),
                     im::difference_png(&r.exit, &reference, px),
+                    Numbers::map(
+                        r.exit.extent,
+                        ("simulated − target mass per cell", Ramp::Diverging, false),
+                    ),
                 )?;
-                out.add(captions::wall(which), im::wall_png(&r.wall, r.wall_pixels))?;
+                out.add(
+                    captions::wall(which),
+                    im::wall_png(&r.wall, r.wall_pixels),
+                    Numbers {
+                        x: None,
+                        y: None,
+                        bar: Some((
+                            "irradiance on the wall (relative; colour ∝ √)",
+                            Ramp::Inferno,
+                            true,
+                        )),
+                    },
+                )?;
             }
         }
         Ok(out)

@@ -93,7 +93,8 @@ inputs! {
 
 impl Stage for ReportStage {
     const NAME: &'static str = "report";
-    const VERSION: u32 = 3;
+    // 4: figures framed by numbered axes and colour bars (issue 17).
+    const VERSION: u32 = 4;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;

@@ -10,10 +10,12 @@
 mod fields;
 mod maps;
 mod plots;
+mod trace_svg;
 
 pub use fields::{arrangement_png, heights_png, raster_png};
 pub use maps::{difference_png, distribution_png};
 pub use plots::{trace_png, wall_png};
+pub use trace_svg::{nice_ticks, tick_label, trace_svg};
 
 /// A PNG whose colours encode values in `[min, max]` (for the HTML caption).
 #[derive(Clone, Debug, PartialEq)]

@@ -14,7 +14,8 @@ use serde_json::Value;
 
 struct Served {
     child: Child,
-    rx: Receiver<Value>,
+    /// Kept so the reader thread keeps draining glint's stdout.
+    _rx: Receiver<Value>,
     addr: String,
 }
 
@@ -59,7 +60,11 @@ impl Served {
             }
         }
         let addr = addr.expect("watch --serve says where it listens");
-        Served { child, rx, addr }
+        Served {
+            child,
+            _rx: rx,
+            addr,
+        }
     }
 
     fn get(&self, target: &str) -> (u16, String) {

@@ -65,7 +65,7 @@ pub fn framed(file: &str, alt: &str, scale: &Scale) -> String {
         esc(file)
     );
     s += &format!("<rect x=\"{ml:.0}\" y=\"{mt:.0}\" width=\"{size:.0}\" height=\"{size:.0}\" fill=\"none\" stroke=\"#000\"/>");
-    let (y_bottom, x_right) = (mt + size, ml + size);
+    let y_bottom = mt + size;
     if let Some(a) = &scale.x {
         for v in ticks(a.from, a.to) {
             let x = ml + (v - a.from) / (a.to - a.from) * size;
@@ -113,7 +113,6 @@ pub fn framed(file: &str, alt: &str, scale: &Scale) -> String {
             top + 42.0,
             esc(&b.label)
         );
-        let _ = x_right;
     }
     s += "</svg>";
     s
@@ -123,7 +122,7 @@ pub fn framed(file: &str, alt: &str, scale: &Scale) -> String {
 /// range is empty.
 fn ticks(a: f64, b: f64) -> Vec<f64> {
     let (lo, hi) = (a.min(b), a.max(b));
-    if !(hi > lo) {
+    if lo.is_nan() || hi.is_nan() || hi <= lo {
         return vec![lo];
     }
     nice_ticks(lo, hi, 4)

@@ -292,8 +292,16 @@ fn report_pages_name_only_images_that_exist() {
             "{name}: not self-contained"
         );
         let mut n = 0;
-        for part in html.split("src=\"").skip(1) {
+        // Figures are <img src> or, framed by their numbered axes, <svg><image href>.
+        let named = html
+            .split("src=\"")
+            .skip(1)
+            .chain(html.split("href=\"").skip(1));
+        for part in named {
             let file = part.split('"').next().unwrap();
+            if file.ends_with(".html") || file.starts_with('#') {
+                continue;
+            }
             assert!(
                 dir.join(file).is_file(),
                 "{name}: report names missing {file}"

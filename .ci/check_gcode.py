@@ -22,7 +22,10 @@ def check(gcode_path, project_path):
     env = [v * mm for v in m["envelope"]]
     floor = (m.get("floor") if m.get("floor") is not None else -m["stock"]["thickness"]) * mm
     text = gcode_path.read_text()
-    lines = list(parse_gcode_lines(text, include_comments=False))
+    # Comments are stripped before parsing: gcodeparser also reads G words inside a
+    # parenthesised comment (the header says which G64/G61 blending the program uses).
+    code = "\n".join(l.split("(")[0] for l in text.splitlines())
+    lines = list(parse_gcode_lines(code, include_comments=False))
     assert lines, f"{gcode_path}: no G-code lines parsed"
     # Every line that is not a comment must come out of the parser: a line it skips is one
     # it did not understand.

@@ -162,9 +162,17 @@ fn reported_energies_equal_a_recomputation_from_the_arrangement() {
             m["I"]
         );
         assert_eq!(v, m["V_count"].as_u64().unwrap(), "{name}: V");
+        // Tool-aware (the default): E also holds w_tool · T / (w·h)², T the mis-cut width
+        // the report measures with the tool (issue 12); no example sets w_tool (0.3).
+        let n = r["arrangement"]["p"].as_array().unwrap();
+        let wh = (n.len() * n[0].as_array().unwrap().len()) as f64;
+        let tool_part = match &r["tool_aware"]["on"] {
+            Value::Null => 0.0,
+            on => 0.3 * on["tool_miscut"].as_f64().unwrap() / (wh * wh),
+        };
         assert!(
-            close(e, m["E"].as_f64().unwrap()),
-            "{name}: E {e} vs {}",
+            close(e + tool_part, m["E"].as_f64().unwrap()),
+            "{name}: E {e} + tool {tool_part} vs {}",
             m["E"]
         );
         assert!(r["annealing"]["max_rel_drift"].as_f64().unwrap() <= 1e-9);

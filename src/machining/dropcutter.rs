@@ -19,8 +19,6 @@ use super::cutter::Cutter;
 use super::MachiningError;
 use crate::types::{FacetField, Tool};
 
-mod blocks;
-
 /// Per-facet data precomputed once: the plane, its bounds and the tool's best offset.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct FacetData {
@@ -41,7 +39,6 @@ pub(super) struct FacetData {
 /// Drop-cutter engine for one field and one tool (precomputed, shareable across threads).
 pub(crate) struct Dropper {
     facets: Vec<FacetData>,
-    blocks: blocks::BlockMax,
     w: usize,
     h: usize,
     pub(super) s: f64,
@@ -79,9 +76,8 @@ impl Dropper {
                     f_off: cutter.f(d),
                 }
             })
-            .collect::<Vec<_>>();
+            .collect();
         Ok(Dropper {
-            blocks: blocks::BlockMax::new(&facets, field.w, field.h),
             facets,
             w: field.w,
             h: field.h,
@@ -175,6 +171,33 @@ impl Dropper {
         let (jx, jy) = (ix.rem_euclid(self.w as i64), iy.rem_euclid(self.h as i64));
         let fd = &self.facets[jy as usize * self.w + jx as usize];
         (fd, (ix - jx) as f64 * self.s, (iy - jy) as f64 * self.s)
+    }
+
+    /// Lowest tip z (design frame) at tool axis (cx, cy).
+    #[inline]
+    pub fn drop_at(&self, cx: f64, cy: f64) -> f64 {
+        let mut best = self.design_height(cx, cy);
+        let rs = self.cutter.radius_for_depth(self.top - best) + 1e-9;
+        let s = self.s;
+        let ix0 = ((cx - rs) / s).floor() as i64;
+        let ix1 = ((cx + rs) / s).floor() as i64;
+        let iy0 = ((cy - rs) / s).floor() as i64;
+        let iy1 = ((cy + rs) / s).floor() as i64;
+        for iy in iy0..=iy1 {
+            let jy = iy.rem_euclid(self.h as i64);
+            let ly = cy - (iy - jy) as f64 * s;
+            let row = jy as usize * self.w;
+            for ix in ix0..=ix1 {
+                let jx = ix.rem_euclid(self.w as i64);
+                let lx = cx - (ix - jx) as f64 * s;
+                let fd = &self.facets[row + jx as usize];
+                let t = self.touch(fd, lx, ly, best);
+                if t > best {
+                    best = t;
+                }
+            }
+        }
+        best
     }
 }
 

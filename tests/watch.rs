@@ -156,13 +156,18 @@ fn watch_follows_edits_survives_bad_ones_and_ends_equal_to_a_clean_build() {
     let first = w.next_build(false);
     assert_eq!(first.last().unwrap()["success"], true, "{first:?}");
 
-    // 1. The feed: only the G-code writer (and the report that quotes it).
+    // 1. The feed: only the G-code writer (and the report that quotes it, and the
+    // tool-blind comparison that quotes its minutes; issue 12).
     let text = std::fs::read_to_string(&p)
         .unwrap()
         .replace("feed = 228.6", "feed = 250.0");
     save_by_rename(&p, &text);
     let ev = w.next_build(false);
-    assert_eq!(built_stages(&ev), vec!["report", "toolpath"], "{ev:?}");
+    assert_eq!(
+        built_stages(&ev),
+        vec!["report", "tool-blind", "toolpath"],
+        "{ev:?}"
+    );
 
     // 2. An invalid save: a diagnostic, outputs untouched, watcher alive.
     let before = tree(&ws.out("w"));

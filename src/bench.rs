@@ -8,8 +8,11 @@
 //! - `raytrace`: rays per second on the spiral tile, up to 4 bounces;
 //! - `watch`: time from saving a feed edit to updated G-code under `glint watch`;
 //! - `scale` (only when named: it takes minutes): the spiral at 300×300 facets against the
-//!   30×30 one, cold builds in child processes, with peak RSS and per-facet quality.
+//!   30×30 one, cold builds in child processes, with peak RSS and per-facet quality;
+//! - `peers` (only when named: it needs the peers' Python venv): the drop-cutter against
+//!   OpenCAMLib, the ray tracer against Mitsuba 3, the integration against NumPy's FFT.
 
+mod peers;
 mod scale;
 
 use std::path::{Path, PathBuf};
@@ -67,7 +70,8 @@ pub fn run(quick: bool, only: &[String]) -> Res<()> {
         bench_warm()?;
     }
     let project = project::load(&spiral_path()).map_err(|e| e.to_string())?;
-    let needs_design = ["anneal", "dropcutter", "raytrace"].iter().any(|b| want(b));
+    let peers = only.iter().any(|o| o == "peers");
+    let needs_design = peers || ["anneal", "dropcutter", "raytrace"].iter().any(|b| want(b));
     let design = if needs_design {
         Some(Design::of(&project)?)
     } else {
@@ -87,6 +91,9 @@ pub fn run(quick: bool, only: &[String]) -> Res<()> {
     }
     if want("watch") {
         bench_watch(quick)?;
+    }
+    if peers {
+        peers::bench_peers(&project, design.as_ref().expect("computed above"), quick)?;
     }
     if only.iter().any(|o| o == "scale") {
         scale::bench_scale(quick)?;

@@ -144,7 +144,8 @@ enum Command {
         #[arg(long)]
         quick: bool,
         /// Only the named benchmarks (warm, anneal, sampling, dropcutter, raytrace, watch;
-        /// `scale`, the 300×300 spiral against the 30×30 one, runs only when named).
+        /// `scale`, the 300×300 spiral against the 30×30 one, and `peers`, glint against
+        /// OpenCAMLib, Mitsuba 3 and NumPy, run only when named).
         only: Vec<String>,
     },
 }

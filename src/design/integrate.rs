@@ -125,55 +125,79 @@ pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, Dep
     Ok(true)
 }
 
-/// 2-D FFT in place, row-major `[y][x]`, `inverse` unnormalised.
-fn fft2(data: &mut [Complex64], w: usize, h: usize, inverse: bool) {
-    let mut planner = FftPlanner::<f64>::new();
-    let fx = if inverse {
-        planner.plan_fft_inverse(w)
-    } else {
-        planner.plan_fft_forward(w)
-    };
-    let fy = if inverse {
-        planner.plan_fft_inverse(h)
-    } else {
-        planner.plan_fft_forward(h)
-    };
-    for row in data.chunks_mut(w) {
-        fx.process(row);
-    }
-    let mut col = vec![Complex64::new(0.0, 0.0); h];
-    for x in 0..w {
-        for y in 0..h {
-            col[y] = data[y * w + x];
-        }
-        fy.process(&mut col);
-        for y in 0..h {
-            data[y * w + x] = col[y];
-        }
-    }
-}
-
 /// Solve the periodic equation (−Δ) z = rhs exactly (Σ rhs must be 0; mean z = 0).
 /// −Δ is the 5-point negative Laplacian, eigenvalues 4 − 2cos(2πk/w) − 2cos(2πl/h).
+///
+/// The right-hand side is real, so its spectrum is Hermitian: only the columns
+/// k = 0..=w/2 are transformed along y (forward and back); the others follow as
+/// d[l][w − k] = conj d[l][k] before the inverse row transform. All rows (or columns) go
+/// through rustfft in one call with one scratch buffer, columns transposed to be
+/// contiguous (issue 14: at 300×300 this is what a NumPy rfft2 solve is measured against).
 fn solve_neg_laplacian(rhs: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let zero = Complex64::new(0.0, 0.0);
+    let mut planner = FftPlanner::<f64>::new();
+    let (fx, ix) = (planner.plan_fft_forward(w), planner.plan_fft_inverse(w));
+    let (fy, iy) = (planner.plan_fft_forward(h), planner.plan_fft_inverse(h));
+    let scratch_len = [&fx, &ix, &fy, &iy]
+        .iter()
+        .map(|f| f.get_inplace_scratch_len())
+        .max()
+        .unwrap_or(0);
+    let mut scratch = vec![zero; scratch_len];
     let mut d: Vec<Complex64> = rhs.iter().map(|&r| Complex64::new(r, 0.0)).collect();
-    fft2(&mut d, w, h, false);
+    fx.process_with_scratch(&mut d, &mut scratch);
+    // Columns 0..=w/2, transposed: t[k·h + l] = d[l·w + k].
+    let kc = w / 2 + 1;
+    let mut t = vec![zero; kc * h];
+    for (l, row) in d.chunks_exact(w).enumerate() {
+        for (k, &v) in row[..kc].iter().enumerate() {
+            t[k * h + l] = v;
+        }
+    }
+    fy.process_with_scratch(&mut t, &mut scratch);
     let tau = std::f64::consts::TAU;
-    for l in 0..h {
+    let ly: Vec<f64> = (0..h)
+        .map(|l| 2.0 - 2.0 * (tau * l as f64 / h as f64).cos())
+        .collect();
+    for (k, col) in t.chunks_exact_mut(h).enumerate() {
+        let lx = 2.0 - 2.0 * (tau * k as f64 / w as f64).cos();
+        for (v, &lyl) in col.iter_mut().zip(&ly) {
+            let lam = lx + lyl;
+            *v = if lam > 1e-12 { *v / lam } else { zero };
+        }
+    }
+    iy.process_with_scratch(&mut t, &mut scratch);
+    for (l, row) in d.chunks_exact_mut(w).enumerate() {
         for k in 0..w {
-            let lam = (2.0 - 2.0 * (tau * k as f64 / w as f64).cos())
-                + (2.0 - 2.0 * (tau * l as f64 / h as f64).cos());
-            let i = l * w + k;
-            d[i] = if lam > 1e-12 {
-                d[i] / lam
+            row[k] = if k < kc {
+                t[k * h + l]
             } else {
-                Complex64::new(0.0, 0.0)
+                t[(w - k) * h + l].conj()
             };
         }
     }
-    fft2(&mut d, w, h, true);
+    ix.process_with_scratch(&mut d, &mut scratch);
     let s = 1.0 / (w * h) as f64;
     d.iter().map(|c| c.re * s).collect()
+}
+
+/// Cyclic neighbours of index i on a ring of n (no division in the inner loops).
+#[inline]
+fn prev(i: usize, n: usize) -> usize {
+    if i == 0 {
+        n - 1
+    } else {
+        i - 1
+    }
+}
+
+#[inline]
+fn next(i: usize, n: usize) -> usize {
+    if i + 1 == n {
+        0
+    } else {
+        i + 1
+    }
 }
 
 /// Edge target differences: x-edge (x,y)→(x+1,y) wants z(x+1) − z(x) = (p(x)+p(x+1))/2,
@@ -185,8 +209,8 @@ fn edge_targets(field: &SlopeField) -> (Vec<f64>, Vec<f64>) {
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
-            let ix = y * w + (x + 1) % w;
-            let iy = ((y + 1) % h) * w + x;
+            let ix = y * w + next(x, w);
+            let iy = next(y, h) * w + x;
             gx[i] = 0.5 * (field.p[i] + field.p[ix]);
             gy[i] = 0.5 * (field.q[i] + field.q[iy]);
         }
@@ -201,8 +225,8 @@ fn neg_div(gx: &[f64], gy: &[f64], w: usize, h: usize) -> Vec<f64> {
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
-            let il = y * w + (x + w - 1) % w;
-            let id = ((y + h - 1) % h) * w + x;
+            let il = y * w + prev(x, w);
+            let id = prev(y, h) * w + x;
             r[i] = gx[il] - gx[i] + gy[id] - gy[i];
         }
     }
@@ -222,25 +246,23 @@ fn least_squares(field: &SlopeField) -> Vec<f64> {
 /// solution low-passed by (1 + cos θ)/2 per axis.)
 fn poisson(field: &SlopeField) -> Vec<f64> {
     let (w, h) = (field.w, field.h);
-    let at = |v: &[f64], x: usize, y: usize| v[(y % h) * w + (x % w)];
     let mut gx = vec![0.0; w * h];
     let mut gy = vec![0.0; w * h];
     for y in 0..h {
+        let (yd, yu) = (prev(y, h) * w, next(y, h) * w);
         for x in 0..w {
             let i = y * w + x;
-            gx[i] = 0.25 * at(&field.p, x + w - 1, y)
-                + 0.5 * field.p[i]
-                + 0.25 * at(&field.p, x + 1, y);
-            gy[i] = 0.25 * at(&field.q, x, y + h - 1)
-                + 0.5 * field.q[i]
-                + 0.25 * at(&field.q, x, y + 1);
+            let (xl, xr) = (y * w + prev(x, w), y * w + next(x, w));
+            gx[i] = 0.25 * field.p[xl] + 0.5 * field.p[i] + 0.25 * field.p[xr];
+            gy[i] = 0.25 * field.q[yd + x] + 0.5 * field.q[i] + 0.25 * field.q[yu + x];
         }
     }
     let mut rhs = vec![0.0; w * h];
     for y in 0..h {
+        let (yd, yu) = (prev(y, h) * w, next(y, h) * w);
         for x in 0..w {
-            let div = 0.5 * (at(&gx, x + 1, y) - at(&gx, x + w - 1, y))
-                + 0.5 * (at(&gy, x, y + 1) - at(&gy, x, y + h - 1));
+            let (xl, xr) = (y * w + prev(x, w), y * w + next(x, w));
+            let div = 0.5 * (gx[xr] - gx[xl]) + 0.5 * (gy[yu + x] - gy[yd + x]);
             rhs[y * w + x] = -div;
         }
     }
@@ -627,6 +649,35 @@ mod tests {
             let mut z = fft.clone();
             z[2] += 1e-3;
             assert!(ls_cost(&f, &z) > c);
+        }
+    }
+
+    /// The half-spectrum FFT solve inverts the 5-point stencil exactly, on odd and even,
+    /// non-square and degenerate (one-column, one-row) grids: −Δz = rhs − mean(rhs).
+    #[test]
+    fn neg_laplacian_solve_inverts_the_stencil() {
+        let mut rng = Pcg64::seed_from_u64(14);
+        for (w, h) in [(7, 4), (8, 9), (1, 5), (6, 1), (31, 18), (300, 7)] {
+            let rhs: Vec<f64> = (0..w * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let mean = rhs.iter().sum::<f64>() / (w * h) as f64;
+            let z = solve_neg_laplacian(&rhs, w, h);
+            let zmean = z.iter().sum::<f64>() / (w * h) as f64;
+            assert!(zmean.abs() < 1e-12, "{w}×{h}: mean z {zmean}");
+            for y in 0..h {
+                for x in 0..w {
+                    let at = |x: usize, y: usize| z[y * w + x];
+                    let lap = 4.0 * at(x, y)
+                        - at(prev(x, w), y)
+                        - at(next(x, w), y)
+                        - at(x, prev(y, h))
+                        - at(x, next(y, h));
+                    let want = rhs[y * w + x] - mean;
+                    assert!(
+                        (lap - want).abs() < 1e-9,
+                        "{w}×{h} ({x}, {y}): {lap} vs {want}"
+                    );
+                }
+            }
         }
     }
 

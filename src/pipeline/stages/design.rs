@@ -426,8 +426,9 @@ inputs! {
 
 impl Stage for IntegrateStage {
     const NAME: &'static str = "integrate";
-    // 2: heights fitted within max_depth (issue 12).
-    const VERSION: u32 = 2;
+    // 2: heights fitted within max_depth (issue 12). 3: the FFT solve transforms only the
+    // Hermitian half of the columns (issue 14): the same heights up to rounding (~1e-15).
+    const VERSION: u32 = 3;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;

@@ -140,17 +140,17 @@ def raytrace(cfg, work, threads):
                 dr.eval(ray, throughput, active, escaped, hist)
                 sampler.schedule_state()
         dr.eval(escaped, hist)
-        return float(dr.sum(escaped)[0] if hasattr(dr.sum(escaped), "__getitem__")
-                     else dr.sum(escaped)) / rays
+        return float(np.asarray(dr.sum(escaped)).sum()) / rays
 
     out = {"triangles": int(len(F)), "rays": rays, "max_bounces": bounces,
            "threads": threads, "version": mi.__version__}
     for name, fused in [("wavefront", False), ("fused", True)]:
         paths(1, fused)  # compiles the kernels
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         reflected = paths(cfg["seed"], fused)
-        dt = time.perf_counter() - t
-        out[name] = {"seconds": dt, "paths_per_s": rays / dt, "reflected": reflected}
+        dt, cpu = time.perf_counter() - t, time.process_time() - c
+        out[name] = {"seconds": dt, "cpu_seconds": cpu, "paths_per_s": rays / dt,
+                     "reflected": reflected}
     os.remove(ply)
     return out
 
@@ -202,9 +202,10 @@ def main():
     cfg = json.load(open(os.path.join(work, "peers.json")))
     threads = cfg["threads"]
     out = {}
-    for key, run in [("dropcutter", lambda: dropcutter(cfg["dropcutter"], work, threads)),
+    # The quick ones first, nearest in time to glint's own measurements.
+    for key, run in [("integrate", lambda: integrate(cfg["integrate"], work)),
                      ("raytrace", lambda: raytrace(cfg["raytrace"], work, threads)),
-                     ("integrate", lambda: integrate(cfg["integrate"], work))]:
+                     ("dropcutter", lambda: dropcutter(cfg["dropcutter"], work, threads))]:
         t = time.perf_counter()
         out[key] = run()
         print(f"peers.py: {key} done in {time.perf_counter() - t:.1f} s", file=sys.stderr)

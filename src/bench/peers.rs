@@ -83,6 +83,18 @@ fn best_time<T>(min_s: f64, mut f: impl FnMut() -> T) -> (f64, T) {
     }
 }
 
+/// CPU seconds this process has used, all threads: a rate per CPU-second does not depend
+/// on what else the machine runs at the time (this machine is often shared).
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
 fn write_f64(path: &Path, v: impl IntoIterator<Item = f64>) -> Res<()> {
     let bytes: Vec<u8> = v.into_iter().flat_map(f64::to_le_bytes).collect();
     std::fs::write(path, bytes)?;
@@ -159,7 +171,7 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
         max_bounces: 4,
         ..Default::default()
     };
-    let t = Instant::now();
+    let (t, cpu0) = (Instant::now(), cpu_seconds());
     let traced = no_progress(|p| {
         crate::verify::raytrace::simulate(
             crate::verify::raytrace::SimSurface::Facets(f),
@@ -169,7 +181,7 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
             p,
         )
     })?;
-    let trace_s = t.elapsed().as_secs_f64();
+    let (trace_s, trace_cpu_s) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
 
     // Integration: a seeded random 300×300 slope field.
     let n = INTEGRATE_N;
@@ -265,20 +277,31 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
 
     // Ray tracer.
     let glint_pps = traced.rays as f64 / trace_s;
-    let wave = num(&out, &["raytrace", "wavefront", "paths_per_s"])?;
-    let fused = num(&out, &["raytrace", "fused", "paths_per_s"])?;
-    let mitsuba = wave.max(fused);
+    let best = |k: &str| -> Res<(f64, f64, f64)> {
+        Ok((
+            num(&out, &["raytrace", k, "paths_per_s"])?,
+            num(&out, &["raytrace", k, "cpu_seconds"])?,
+            num(&out, &["raytrace", k, "reflected"])?,
+        ))
+    };
+    let (wave, fused) = (best("wavefront")?, best("fused")?);
+    let m = if fused.0 >= wave.0 { fused } else { wave };
+    let glint_per_cpu = traced.rays as f64 / trace_cpu_s;
+    let mitsuba_per_cpu = rays as f64 / m.1;
     println!(
-        "[peers] ray tracer, spiral facets ({} triangles in Mitsuba's 3×3 mesh), normal beam, ≤ {} bounces, {rays} paths: glint {:.2} M paths/s, Mitsuba 3 llvm_ad_rgb {:.2} M/s (wavefront {:.2}, fused {:.2}): {:.2}× (goal ≥ 1×); reflected glint {:.4}, Mitsuba {:.4}",
+        "[peers] ray tracer, spiral facets ({} triangles in Mitsuba's 3×3 mesh), normal beam, ≤ {} bounces, {rays} paths: glint {:.2} M paths/s, Mitsuba 3 llvm_ad_rgb {:.2} M/s (wavefront {:.2}, fused {:.2}): {:.2}× (goal ≥ 1×); per CPU-second glint {:.2} M, Mitsuba {:.2} M: {:.2}×; reflected glint {:.4}, Mitsuba {:.4}",
         num(&out, &["raytrace", "triangles"])?,
         sim.max_bounces,
         glint_pps / 1e6,
-        mitsuba / 1e6,
-        wave / 1e6,
-        fused / 1e6,
-        glint_pps / mitsuba,
+        m.0 / 1e6,
+        wave.0 / 1e6,
+        fused.0 / 1e6,
+        glint_pps / m.0,
+        glint_per_cpu / 1e6,
+        mitsuba_per_cpu / 1e6,
+        glint_per_cpu / mitsuba_per_cpu,
         traced.reflected,
-        num(&out, &["raytrace", if fused >= wave { "fused" } else { "wavefront" }, "reflected"])?,
+        m.2,
     );
 
     // Integration.

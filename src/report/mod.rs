@@ -1,13 +1,15 @@
 //! report.html: one self-contained page per tile and an index page per project.
 //!
-//! Self-contained means no scripts, fonts or requests beyond the PNGs beside the page; the
-//! page is a pure function of the typed report ([`model::TileReport`], the same value that
+//! Self-contained means no fonts or requests beyond the PNGs beside the page, and one
+//! hand-written script embedded in it (the relightable view, [`view3d`]); the page is a
+//! pure function of the typed report ([`model::TileReport`], the same value that
 //! is report.json), the figure list and the project excerpt, so it is byte-identical from
 //! build to build. It reads the report's fields, not JSON keys: a renamed field fails to
 //! compile instead of rendering as a blank.
 
 pub mod figure;
 pub mod model;
+pub mod view3d;
 
 use std::collections::BTreeMap;
 
@@ -41,7 +43,9 @@ figure img,figure svg.fig{width:100%;height:auto;image-rendering:pixelated;displ
 figcaption{font-size:.9em;color:#333;margin-top:.4em}figcaption b{display:block}\
 table{border-collapse:collapse;background:#fff}td,th{border:1px solid #e3e3e3;padding:.25em .6em;text-align:left}\
 td.n{text-align:right;font-variant-numeric:tabular-nums}pre{background:#fff;border:1px solid #e3e3e3;padding:.8em;overflow:auto}\
-.good{color:#0a7d27}.bad{color:#b00020}";
+.good{color:#0a7d27}.bad{color:#b00020}\
+.view3d{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}.view3d canvas{touch-action:none;display:block;max-width:100%}\
+#glint-far{width:280px;height:280px;image-rendering:pixelated}.view3d figure{flex:0 1 auto}";
 
 /// A number as the report shows it: integers without decimals, others with `digits`;
 /// "—" for a value that is not finite (report.json would hold `null`).
@@ -103,6 +107,8 @@ pub fn tile_html(report: &TileReport, figures: &[Figure], excerpt: &str) -> Stri
         esc(&report.target.name),
         esc(&report.glint_version)
     ));
+
+    h.push_str(&view3d::section(report));
 
     h.push_str("<h2>Key figures</h2>\n<table>\n<tr><th>figure</th><th>annealed</th><th>random arrangement</th><th>what it is</th></tr>\n");
     // A figure of the annealed arrangement beside the same figure of the random one.

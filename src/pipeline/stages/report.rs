@@ -100,8 +100,9 @@ inputs! {
 impl Stage for ReportStage {
     const NAME: &'static str = "report";
     // 4: the tool-aware comparison (issue 12); 5: figures framed by numbered axes and
-    // colour bars (issue 17).
-    const VERSION: u32 = 5;
+    // colour bars (issue 17); 6: the relightable WebGL view, with the facet field embedded
+    // (issue 17).
+    const VERSION: u32 = 6;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Opens every report.html in headless Chromium; fails on console errors or failed loads.
-# Keeps a screenshot of the spiral's report in target/ as a CI artifact.
+# Keeps a screenshot of the spiral's report in target/ as a CI artifact. Then drives the
+# pages' relightable WebGL view over the DevTools protocol (.ci/check_view.js, with
+# puppeteer-core from npm pointed at this Chromium; SwiftShader renders WebGL headless).
 set -euo pipefail
 out=$1
 fail=0
@@ -24,4 +26,8 @@ for html in "$out"/*/*/report.html; do
   [ "$fail" = "$before" ] && echo "ok $html → $shot"
   rm -f "$log"
 done
+npm_dir=target/ci-npm
+mkdir -p "$npm_dir"
+( cd "$npm_dir" && [ -d node_modules/puppeteer-core ] || npm install --silent --no-audit --no-fund puppeteer-core@24.43.1 >/dev/null )
+CHROMIUM="$(command -v chromium)" VIEW_SHOT=spiral NODE_PATH="$npm_dir/node_modules" node .ci/check_view.js "$out" || fail=1
 exit $fail

@@ -172,6 +172,22 @@ impl Numbers {
         }
     }
 
+    /// The wall image: the simulate stage's wall covers `[−D, D]²` at the wall distance D
+    /// (`SimulateParams::sim_params`), so its axes are x/D and y/D, the tangent of the
+    /// reflected direction's angle from the wall's normal, as in paper Fig. 5–6.
+    fn wall(bar: (&'static str, Ramp, bool)) -> Numbers {
+        let axis = |l: &str| Axis {
+            label: l.into(),
+            from: -1.0,
+            to: 1.0,
+        };
+        Numbers {
+            x: Some(axis("x on the wall / wall distance")),
+            y: Some(axis("y / wall distance")),
+            bar: Some(bar),
+        }
+    }
+
     /// A picture over the tile, x and y in mm from its corner.
     fn tile(w_mm: f64, h_mm: f64, bar: Option<(&'static str, Ramp, bool)>) -> Numbers {
         Numbers {
@@ -200,7 +216,9 @@ impl Stage for ImagesStage {
     const NAME: &'static str = "images";
     // 3: the simulation captions quote exact W1, noise floor, excess, outside (issue 11).
     // 4: the energy trace is energy.svg, numbered axes and the temperature (issue 17).
-    const VERSION: u32 = 4;
+    // 5: the height reliefs lose their unnumbered colour strip; the page numbers their
+    // axes in mm and their colour bar, and the wall image's axes (issue 17).
+    const VERSION: u32 = 5;
     type Params = ();
     type Inputs<'a> = ImagesIn<'a>;
     type Output = Files;
@@ -244,26 +262,21 @@ impl Stage for ImagesStage {
             im::arrangement_png(&arranged.random, 12),
             Numbers::tile(tw, th, slope),
         )?;
-        // The relief figures carry a colour ramp strip of their own beside the relief, so
-        // only the bar is numbered here, not the axes.
         let height = ("height (mm)", Ramp::Inferno, false);
         out.add(
             captions::heights(&integrated.metrics),
             im::heights_png(&integrated.facets, px),
-            Numbers {
-                x: None,
-                y: None,
-                bar: Some(height),
-            },
+            Numbers::tile(tw, th, Some(height)),
         )?;
+        // The raster spans (n − 1)·d from the tile's corner (as `raster_png` draws it).
+        let (mw, mh) = (
+            (milled.nx.max(2) - 1) as f64 * milled.dx_mm,
+            (milled.ny.max(2) - 1) as f64 * milled.dy_mm,
+        );
         out.add(
             captions::milled(),
             im::raster_png(&milled, px),
-            Numbers {
-                x: None,
-                y: None,
-                bar: Some(height),
-            },
+            Numbers::tile(mw, mh, Some(height)),
         )?;
         out.add_svg(
             captions::energy(&arranged.annealed),
@@ -291,15 +304,11 @@ impl Stage for ImagesStage {
                 out.add(
                     captions::wall(which),
                     im::wall_png(&r.wall, r.wall_pixels),
-                    Numbers {
-                        x: None,
-                        y: None,
-                        bar: Some((
-                            "irradiance on the wall (relative; colour ∝ √)",
-                            Ramp::Inferno,
-                            true,
-                        )),
-                    },
+                    Numbers::wall((
+                        "irradiance on the wall (relative; colour ∝ √)",
+                        Ramp::Inferno,
+                        true,
+                    )),
                 )?;
             }
         }

@@ -74,9 +74,10 @@ pub(super) fn hillshade(p: f64, q: f64) -> f64 {
     0.35 + 0.65 * d.max(0.0)
 }
 
-/// Shaded relief of a w_r × h_r region plus a vertical colour bar with five tick marks
-/// (at 0, ¼, ½, ¾, 1 of the range). `sample(x_frac, y_frac)` returns (z, p, q) at a point
-/// given as fractions of the region's width and height (y up).
+/// Shaded relief of a w_r × h_r region. `sample(x_frac, y_frac)` returns (z, p, q) at a
+/// point given as fractions of the region's width and height (y up). The image is the
+/// region alone, so the report can frame it with axes in mm and a numbered colour bar
+/// (`report::figure`) over the same inferno ramp and the range the caller returns.
 fn relief(
     w_r: usize,
     h_r: usize,
@@ -84,15 +85,11 @@ fn relief(
     zmax: f64,
     sample: impl Fn(f64, f64) -> (f64, f64, f64),
 ) -> Result<Vec<u8>, PreviewError> {
-    let gap = (w_r / 40).max(2);
-    let bar = (w_r / 20).max(6);
-    let tick = (bar / 3).max(2);
-    let width = w_r + gap + bar + tick + 1;
-    check_side("relief width", width)?;
+    check_side("relief width", w_r)?;
     check_side("relief height", h_r)?;
     let span = zmax - zmin;
     let t_of = |z: f64| if span > 0.0 { (z - zmin) / span } else { 0.5 };
-    let mut c = Canvas::new(width, h_r, WHITE);
+    let mut c = Canvas::new(w_r, h_r, WHITE);
     for row in 0..h_r {
         let yf = 1.0 - (row as f64 + 0.5) / h_r as f64;
         for col in 0..w_r {
@@ -104,24 +101,12 @@ fn relief(
                 shade(inferno(t_of(z)), hillshade(p, q)),
             );
         }
-        c.fill_rect(
-            (w_r + gap) as isize,
-            row as isize,
-            (w_r + gap + bar) as isize,
-            row as isize + 1,
-            inferno(yf),
-        );
-    }
-    for k in 0..=4 {
-        let row = ((1.0 - k as f64 / 4.0) * (h_r - 1) as f64).round() as isize;
-        let x0 = (w_r + gap + bar) as isize;
-        c.fill_rect(x0, row, x0 + tick as isize, row + 1, BLACK);
     }
     c.encode_png()
 }
 
 /// The designed surface (facet planes, DESIGN.md §2 "integrate") as shaded relief,
-/// px wide, y up, colour = height (inferno) × hillshade, colour bar beside it. The range
+/// px wide, y up, colour = height (inferno) × hillshade. The range
 /// is `[bottom_mm, top_mm]` of the facet field.
 pub fn heights_png(facets: &FacetField, px: usize) -> Result<ScaledPng, PreviewError> {
     check_side("heights w", facets.w)?;

@@ -199,8 +199,8 @@ mod tests {
         let out = heights_png(&f, px).unwrap();
         assert_eq!((out.min, out.max), (0.0, 0.8));
         let c = decode(&out.png);
-        assert_eq!(c.h, 80);
-        assert!(c.w > px, "colour bar beside the relief");
+        // The relief alone: the report frames it with axes and a numbered colour bar.
+        assert_eq!((c.w, c.h), (px, 80));
         let hs = hillshade(0.0, 0.0);
         for i in 0..8 {
             let (fx, fy) = (i % 4, i / 4);
@@ -209,10 +209,6 @@ mod tests {
             let want = shade(inferno(f.z_mm[i] / 0.8), hs);
             assert_eq!(c.get(col, row), want, "facet {i}");
         }
-        // Colour bar: top is the maximum colour, bottom the minimum.
-        let bar_x = px + (px / 40).max(2) + 1;
-        assert_eq!(c.get(bar_x, 0), inferno(1.0 - 0.5 / 80.0));
-        assert_eq!(c.get(bar_x, 79), inferno(0.5 / 80.0));
         assert_eq!(out, heights_png(&f, px).unwrap());
     }
 

@@ -19,7 +19,7 @@
   var $ = function (id) { return document.getElementById(id); };
   var cv = $("glint-gl"), far = $("glint-far"), pad = $("glint-light");
   var fc = far.getContext("2d", { willReadFrequently: true });
-  var st = { yaw: -0.6, pitch: 0.9, dist: 1.9, light: [0.25, 0.15], rep: 1, k: 1 };
+  var st = { yaw: -0.6, pitch: 0.9, dist: 2.4, light: [0.25, 0.15], rep: 1, k: 1 };
   var gl = cv.getContext("webgl", { preserveDrawingBuffer: true, antialias: true });
   if (!gl) { $("glint-view-msg").textContent = "This browser has no WebGL: the 3D view is off."; return; }
 

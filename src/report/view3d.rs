@@ -44,8 +44,8 @@ pub fn data_json(report: &TileReport) -> String {
 pub fn section(report: &TileReport) -> String {
     format!(
         "<h2>Relightable view</h2>\n<div class=\"view3d\">\
-<figure style=\"max-width:520px\"><canvas id=\"glint-gl\" width=\"520\" height=\"420\"></canvas><figcaption><b>the tile, lit by its base lobe</b>Drag to orbit, wheel or pinch to zoom. Each facet is a plane with its own normal, shaded by the material's lobe (σ = {sigma}° of the half vector).</figcaption></figure>\
-<figure style=\"max-width:280px\"><canvas id=\"glint-far\" width=\"200\" height=\"200\"></canvas><figcaption><b>a far camera's view of a tiled panel</b>Facets below a pixel: each pixel is the tile's reflection for its view direction (out to 45° from the panel normal).</figcaption></figure>\
+<figure style=\"max-width:520px\"><canvas id=\"glint-gl\" width=\"520\" height=\"420\"></canvas><figcaption><b>the tile, lit by its base lobe</b>Drag to orbit, wheel or pinch to zoom. Each facet is a plane with its own normal, shaded by the material's lobe (σ = {sigma}° of the half vector; raise “lobe ×” to widen it on screen and see more facets glint).</figcaption></figure>\
+<figure style=\"max-width:280px\"><canvas id=\"glint-far\" width=\"200\" height=\"200\"></canvas><figcaption><b>a far camera's view of a tiled panel</b>A camera above the centre of a large panel of repeated tiles, seeing out to 45° from its normal: a facet is far below a pixel, so each pixel shows the tile's reflection of the light toward the camera from that point of the panel.</figcaption></figure>\
 <figure style=\"max-width:170px\"><canvas id=\"glint-light\" width=\"140\" height=\"140\"></canvas><figcaption><b>light</b>Drag the light over the hemisphere (centre: overhead).<br><label><input type=\"checkbox\" id=\"glint-repeat\"> 3×3 repeat</label><br><label>lobe × <span id=\"glint-lobe-k\">1</span> <input type=\"range\" id=\"glint-lobe\" min=\"1\" max=\"20\" step=\"1\" value=\"1\"></label></figcaption></figure>\
 </div><p class=\"sub\" id=\"glint-view-msg\"></p>\n\
 <script type=\"application/json\" id=\"glint-view-data\">{data}</script>\n<script>{SCRIPT}</script>\n",

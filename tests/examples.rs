@@ -295,8 +295,14 @@ fn every_report_validates_against_the_committed_report_schema() {
 fn report_pages_name_only_images_that_exist() {
     for (name, dir) in tiles() {
         let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
+        // The only scripts are the relightable view's (issue 17), embedded: its data and
+        // its code; nothing is loaded from elsewhere.
         assert!(
-            !html.contains("<script") && !html.contains("http://") && !html.contains("https://"),
+            html.matches("<script").count() == 2
+                && html.contains(glint::report::view3d::SCRIPT)
+                && !html.contains("<script src")
+                && !html.contains("http://")
+                && !html.contains("https://"),
             "{name}: not self-contained"
         );
         let mut n = 0;

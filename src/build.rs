@@ -70,6 +70,25 @@ pub struct BuildSummary {
     pub remote: usize,
     pub ms: f64,
     pub tiles: Vec<TileResult>,
+    /// The panel's program, preview and page, when `[panel]` is set and its tiles built.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub panel: Option<PanelResult>,
+}
+
+/// What a build made of `[panel]`.
+#[derive(Debug, Clone, Serialize)]
+pub struct PanelResult {
+    pub ok: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Tiles placed, and how many distinct designs (toolpaths) they are.
+    pub tiles: usize,
+    pub distinct: usize,
+    /// The program's estimated minutes and lines (0 when it failed).
+    pub minutes: f64,
+    pub lines: u64,
+    /// `panel.gcode`, `panel.glb` and `panel.html` are in this folder.
+    pub out_dir: PathBuf,
 }
 
 impl BuildSummary {
@@ -78,6 +97,7 @@ impl BuildSummary {
         serde_json::json!({
             "reason": "build-finished", "success": self.success, "cancelled": self.cancelled,
             "built": self.built, "fresh": self.fresh, "remote": self.remote, "ms": self.ms, "tiles": self.tiles,
+            "panel": self.panel,
         })
     }
 }
@@ -167,6 +187,7 @@ pub fn build(
         cancel: cancel.clone(),
         dry_run: false,
         remote: remote.as_ref(),
+        inflight: Default::default(),
     };
     let selected: Vec<_> = project
         .tiles
@@ -180,11 +201,15 @@ pub fn build(
 
     let mut tiles = Vec::new();
     let mut cancelled = false;
+    let mut pieces = BTreeMap::new();
     remove_leftovers(&out_dir);
     for (tile, result) in selected.iter().zip(results) {
         let dir = out_dir.join(&tile.name);
         match result {
-            Ok(products) => {
+            Ok(mut products) => {
+                if let Some(piece) = products.panel_piece.take() {
+                    pieces.insert(tile.name.clone(), piece);
+                }
                 materialise(&out_dir, &tile.name, &products.files).map_err(|source| {
                     BuildError::Output {
                         path: dir.clone(),
@@ -220,6 +245,17 @@ pub fn build(
             }
         }
     }
+    let panel = match &project.panel {
+        // Written when every tile it places was built now (`--tile` may select others).
+        Some(p)
+            if p.placements
+                .iter()
+                .all(|pl| selected.iter().any(|t| t.name == pl.name)) =>
+        {
+            Some(write_panel(project, &out_dir, &pieces, p))
+        }
+        _ => None,
+    };
     if tiles.iter().any(|t| t.ok) {
         // `--tile` builds some tiles; the index still lists every tile of the project, the
         // others as their last build left them.
@@ -231,20 +267,27 @@ pub fn build(
                 None => earlier_result(&out_dir, &t.name),
             })
             .collect();
-        write_index(project, &out_dir, &index_rows).map_err(|source| BuildError::Output {
-            path: out_dir.clone(),
-            source,
+        let panel_link = panel
+            .as_ref()
+            .filter(|p| p.ok)
+            .map(|p| (p.tiles, p.minutes));
+        write_index(project, &out_dir, &index_rows, panel_link).map_err(|source| {
+            BuildError::Output {
+                path: out_dir.clone(),
+                source,
+            }
         })?;
     }
     let (built, fresh, from_remote) = *counting.counts.lock().expect("counts");
     let summary = BuildSummary {
-        success: tiles.iter().all(|t| t.ok),
+        success: tiles.iter().all(|t| t.ok) && panel.as_ref().is_none_or(|p| p.ok),
         cancelled,
         built,
         fresh,
         remote: from_remote,
         ms: (start.elapsed().as_secs_f64() * 1e6).round() / 1e3,
         tiles,
+        panel,
     };
     // The build log (with timings) lives in the cache, not beside the outputs, so output
     // folders stay byte-identical from build to build.
@@ -381,8 +424,63 @@ fn exchange(_a: &Path, _b: &Path) -> io::Result<()> {
     Err(io::Error::other("no atomic exchange on this platform"))
 }
 
-/// The project's panel index page: one line per tile with its key figures.
-fn write_index(project: &Project, out_dir: &Path, tiles: &[TileResult]) -> io::Result<()> {
+/// `panel.gcode` (streamed to a temporary file, fsynced, renamed), `panel.glb` and
+/// `panel.html` beside the tile folders; each replaced atomically. Nothing is replaced
+/// when the program cannot be written (a placed tile failed, the gap or envelope is too
+/// small).
+fn write_panel(
+    project: &Project,
+    out_dir: &Path,
+    pieces: &BTreeMap<String, pipeline::panel::PanelPieceData>,
+    panel: &project::panel::Panel,
+) -> PanelResult {
+    let mut result = PanelResult {
+        ok: false,
+        error: None,
+        tiles: panel.placements.len(),
+        distinct: panel.distinct_tiles().len(),
+        minutes: 0.0,
+        lines: 0,
+        out_dir: out_dir.to_path_buf(),
+    };
+    let written = (|| -> Result<pipeline::panel::PanelProducts, String> {
+        fs::create_dir_all(out_dir).map_err(|e| e.to_string())?;
+        let tmp = tempfile::Builder::new()
+            .prefix(".tmp-panel-")
+            .tempfile_in(out_dir)
+            .map_err(|e| e.to_string())?;
+        let mut file = io::BufWriter::new(tmp);
+        let products = pipeline::panel::panel_products(project, pieces, &mut file)?;
+        let tmp = file.into_inner().map_err(|e| e.to_string())?;
+        tmp.as_file().sync_all().map_err(|e| e.to_string())?;
+        store::write_atomic(&out_dir.join("panel.glb"), &products.glb)
+            .map_err(|e| e.to_string())?;
+        store::write_atomic(&out_dir.join("panel.html"), products.html.as_bytes())
+            .map_err(|e| e.to_string())?;
+        tmp.persist(out_dir.join("panel.gcode"))
+            .map_err(|e| e.to_string())?;
+        Ok(products)
+    })();
+    match written {
+        Ok(p) => {
+            result.ok = true;
+            result.distinct = p.designs;
+            result.minutes = p.stats.minutes_total;
+            result.lines = p.stats.lines_total;
+        }
+        Err(e) => result.error = Some(e),
+    }
+    result
+}
+
+/// The project's panel index page: one line per tile with its key figures, and a link to
+/// the panel's page when there is one.
+fn write_index(
+    project: &Project,
+    out_dir: &Path,
+    tiles: &[TileResult],
+    panel: Option<(usize, f64)>,
+) -> io::Result<()> {
     let rows: Vec<_> = tiles
         .iter()
         .map(|t| crate::report::TileStatus {
@@ -391,7 +489,10 @@ fn write_index(project: &Project, out_dir: &Path, tiles: &[TileResult]) -> io::R
             figures: &t.figures,
         })
         .collect();
-    let html = crate::report::index_html(&project.file.project.name, &rows);
+    let mut html = crate::report::index_html(&project.file.project.name, &rows);
+    if let Some((n, minutes)) = panel {
+        html = crate::report::panel::link_in_index(&html, n, minutes);
+    }
     store::write_atomic(&out_dir.join("index.html"), html.as_bytes())
 }
 

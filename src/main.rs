@@ -519,6 +519,25 @@ pub fn finish(summary: &BuildSummary, json: bool) {
             );
         }
     }
+    if let Some(p) = &summary.panel {
+        if p.ok {
+            eprintln!(
+                "  {:>8} panel: {} tiles ({} distinct), {} lines, est {:.2} min  → {}",
+                "ok",
+                p.tiles,
+                p.distinct,
+                p.lines,
+                p.minutes,
+                p.out_dir.join("panel.gcode").display()
+            );
+        } else {
+            eprintln!(
+                "  {:>8} panel: {}",
+                "FAILED",
+                p.error.as_deref().unwrap_or("")
+            );
+        }
+    }
     let remote = if summary.remote > 0 {
         format!(" ({} downloaded from the remote cache)", summary.remote)
     } else {

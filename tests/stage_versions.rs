@@ -234,6 +234,7 @@ fn a_crate_version_change_reruns_every_stage_whose_output_carries_it() {
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: false,
         remote: None,
+        inflight: Default::default(),
     };
     // stage → (status, output) of a build that prints `version`.
     let build = |version: &str| -> BTreeMap<String, (Status, Digest)> {

@@ -14,6 +14,7 @@
 //! On a hit the output object is re-hashed (a flipped byte is a miss, reported and repaired)
 //! but decoded only if a later stage actually needs the value ([`Artifact::value`]).
 
+mod inflight;
 pub mod remote;
 pub mod store;
 
@@ -25,6 +26,7 @@ use std::time::Instant;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+pub use inflight::InFlight;
 pub use store::{Digest, Store};
 
 /// Parameters flattened to `dotted.key → canonical JSON value`: the form keys and
@@ -291,6 +293,9 @@ pub struct Engine<'s> {
     pub dry_run: bool,
     /// The shared cache behind the local one, if any (never in a dry run).
     pub remote: Option<&'s remote::Remote>,
+    /// Stage runs in progress by key: an equal key waits for the first run's output
+    /// instead of computing it again (a panel's identical tiles).
+    pub inflight: InFlight,
 }
 
 /// A failure that fails a tile: which stage, and why.
@@ -306,7 +311,12 @@ impl Engine<'_> {
     /// The cache key of a stage (DESIGN.md §3) from its flattened parameters and inputs.
     pub fn key<S: Stage>(params: &FlatParams, inputs: &[(&str, Digest)]) -> Digest {
         let mut h = blake3::Hasher::new();
-        let params = serde_json::to_string(params).expect("params serialise");
+        // Keyed by what a setting is, not by where it is written (see `key_name`): pairs
+        // sorted stably by name, so two names that coincide are both kept, in map order.
+        let mut named_params: Vec<(std::borrow::Cow<str>, &serde_json::Value)> =
+            params.iter().map(|(k, v)| (key_name(k), v)).collect();
+        named_params.sort_by(|a, b| a.0.cmp(&b.0));
+        let params = serde_json::to_string(&named_params).expect("params serialise");
         for part in [
             S::NAME.as_bytes(),
             &S::VERSION.to_le_bytes(),
@@ -392,6 +402,24 @@ impl Engine<'_> {
         if self.dry_run {
             return Err(fail(StageError::Stale));
         }
+        // One run per key at a time: a second evaluation waits for the first and takes its
+        // output from the store; if that run failed, it runs here.
+        let _claim = loop {
+            match self.inflight.claim(&key) {
+                inflight::Claim::Owner(guard) => break Some(guard),
+                inflight::Claim::Busy(flight) => {
+                    if !inflight::may_wait() {
+                        break None;
+                    }
+                    flight.wait();
+                    if let Some(out) = self.store.action(&key) {
+                        if let Ok(store::Check::Intact { .. }) = self.store.check(&out) {
+                            return Ok(hit(out, Source::Local));
+                        }
+                    }
+                }
+            }
+        };
         if let Some(out) = self.fetch_remote(tile, S::NAME, &key) {
             self.store
                 .set_action(&key, &out)
@@ -410,13 +438,16 @@ impl Engine<'_> {
             cancel: &self.cancel,
             report: &report,
         };
-        let value = match S::run(
+        let running = inflight::RunningHere::enter();
+        let result = S::run(
             params,
             inputs,
             &StageCtx {
                 progress: &progress,
             },
-        ) {
+        );
+        drop(running);
+        let value = match result {
             Ok(v) => v,
             Err(e) => {
                 if !matches!(e, StageError::Cancelled | StageError::Stale) {
@@ -562,6 +593,31 @@ impl Engine<'_> {
     }
 }
 
+/// The name a parameter is keyed under. Where a tile's setting is written — its own
+/// `[[tile]]` (`tile[3].seed`), `[defaults]` or glint's default (`(default) facet_size`) —
+/// is not what the setting is, so all three key as `tile.<key>`: equal settings give equal
+/// keys in whichever tile they sit, and identical tiles share their stages (issue 14).
+/// `--explain` still names the key where the setting is written.
+pub fn key_name(k: &str) -> std::borrow::Cow<'_, str> {
+    let rest = if let Some(r) = k.strip_prefix("defaults.") {
+        Some(r)
+    } else if let Some(r) = k.strip_prefix("(default) ") {
+        Some(r)
+    } else {
+        k.strip_prefix("tile[").and_then(|r| {
+            let close = r.find("].")?;
+            r[..close]
+                .bytes()
+                .all(|b| b.is_ascii_digit())
+                .then(|| &r[close + 2..])
+        })
+    };
+    match rest {
+        Some(r) => format!("tile.{r}").into(),
+        None => k.into(),
+    }
+}
+
 /// A parameter value for an explain line; long or multi-line values are summarised.
 fn show(v: &serde_json::Value) -> String {
     let s = match v {
@@ -648,6 +704,7 @@ mod tests {
             cancel: Arc::new(AtomicBool::new(false)),
             dry_run: false,
             remote: None,
+            inflight: InFlight::default(),
         };
         let runs = || RUNS.load(Ordering::Relaxed);
         let a = engine.eval::<Square>("t", &X { x: 2.0 }, &()).unwrap();

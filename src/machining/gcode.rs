@@ -98,9 +98,11 @@ pub(crate) fn link_height(
 }
 
 /// Line writer: counts lines, tracks modal state, position, time and bounds.
-struct Emitter<'a> {
+pub(super) struct Emitter<'a> {
     out: &'a mut dyn Write,
-    lines: u64,
+    /// Added to every X and Y written (a panel's tile placement), mm.
+    pub(super) offset: [f64; 2],
+    pub(super) lines: u64,
     /// mm → program units.
     scale: f64,
     decimals: usize,
@@ -109,20 +111,20 @@ struct Emitter<'a> {
     /// Current position (mm); `None` until the first full position is known.
     pos: [Option<f64>; 3],
     last_words: [String; 4],
-    time_s: f64,
-    length: f64,
-    lo: [f64; 3],
-    hi: [f64; 3],
+    pub(super) time_s: f64,
+    pub(super) length: f64,
+    pub(super) lo: [f64; 3],
+    pub(super) hi: [f64; 3],
 }
 
 impl Emitter<'_> {
-    fn line(&mut self, s: &str) -> std::io::Result<()> {
+    pub(super) fn line(&mut self, s: &str) -> std::io::Result<()> {
         self.lines += 1;
         self.out.write_all(s.as_bytes())?;
         self.out.write_all(b"\n")
     }
 
-    fn comment(&mut self, text: &str) -> std::io::Result<()> {
+    pub(super) fn comment(&mut self, text: &str) -> std::io::Result<()> {
         // Parentheses cannot nest; keep ASCII; ≤ 80 characters with the parentheses.
         let clean: String = text
             .chars()
@@ -152,11 +154,17 @@ impl Emitter<'_> {
     /// written, F only when it changes. The motion word is written on every move line:
     /// modal continuation lines ("X1.2 Z-0.3") are legal, but some parsers and senders drop
     /// them, and an explicit G0/G1 costs three bytes a line.
-    fn mv(&mut self, g: u8, target: [Option<f64>; 3], feed: Option<f64>) -> std::io::Result<()> {
+    pub(super) fn mv(
+        &mut self,
+        g: u8,
+        target: [Option<f64>; 3],
+        feed: Option<f64>,
+    ) -> std::io::Result<()> {
         let mut words: Vec<(usize, String)> = Vec::with_capacity(4);
         let mut new = self.pos;
         for (i, t) in target.iter().enumerate() {
             if let Some(v) = *t {
+                let v = if i < 2 { v + self.offset[i] } else { v };
                 // Z is rounded up to the program's resolution, so rounding never cuts
                 // deeper than the drop-cutter asked for.
                 let w = if i == 2 { self.num_up(v) } else { self.num(v) };
@@ -228,17 +236,17 @@ pub(crate) fn fmt_fixed(v: f64, decimals: usize) -> String {
     s
 }
 
-struct Ctx<'a> {
-    tp: &'a Toolpath,
-    gp: &'a GcodeParams,
-    dropper: &'a Dropper,
-    depth: f64,
+pub(super) struct Ctx<'a> {
+    pub(super) tp: &'a Toolpath,
+    pub(super) gp: &'a GcodeParams,
+    pub(super) dropper: &'a Dropper,
+    pub(super) depth: f64,
 }
 
 /// Per pass: (lines, seconds).
-type PassFigures = Vec<(u64, f64)>;
+pub(super) type PassFigures = Vec<(u64, f64)>;
 
-fn body(e: &mut Emitter, c: &Ctx) -> std::io::Result<PassFigures> {
+pub(super) fn body(e: &mut Emitter, c: &Ctx) -> std::io::Result<PassFigures> {
     let gp = c.gp;
     let safe = gp.safe_z_mm;
     let mut figs = Vec::new();
@@ -300,7 +308,7 @@ fn body(e: &mut Emitter, c: &Ctx) -> std::io::Result<PassFigures> {
     Ok(figs)
 }
 
-fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
+pub(super) fn preamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
     e.line(match gp.units {
         GcodeUnits::Mm => "G21",
         GcodeUnits::Inch => "G20",
@@ -331,7 +339,7 @@ fn blend_p(e: &Emitter, gp: &GcodeParams) -> String {
 
 /// What the controller does at the corners between moves, and what bounds it (a blended
 /// corner is cut inside the programmed one, so it can gouge as far as the blending goes).
-fn blending_lines(e: &Emitter, gp: &GcodeParams, units: &str) -> Vec<String> {
+pub(super) fn blending_lines(e: &Emitter, gp: &GcodeParams, units: &str) -> Vec<String> {
     if gp.exact_stop {
         return vec![match gp.dialect {
             Dialect::Linuxcnc => "blending: none, G61 exact path (machine.exact_stop)".to_string(),
@@ -357,7 +365,7 @@ fn blending_lines(e: &Emitter, gp: &GcodeParams, units: &str) -> Vec<String> {
     }
 }
 
-fn postamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
+pub(super) fn postamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
     e.mv(0, [None, None, Some(gp.safe_z_mm)], None)?;
     if gp.coolant {
         e.line("M9")?;
@@ -369,7 +377,7 @@ fn postamble(e: &mut Emitter, gp: &GcodeParams) -> std::io::Result<()> {
     })
 }
 
-fn tool_text(tool: &Tool) -> String {
+pub(super) fn tool_text(tool: &Tool) -> String {
     match tool.shape {
         ToolShape::Cone {
             included_angle_deg,
@@ -462,7 +470,7 @@ fn header_lines(
 }
 
 /// A sink that only counts.
-struct Null;
+pub(super) struct Null;
 impl Write for Null {
     fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
         Ok(b.len())
@@ -472,13 +480,14 @@ impl Write for Null {
     }
 }
 
-fn new_emitter<'a>(out: &'a mut dyn Write, gp: &GcodeParams) -> Emitter<'a> {
+pub(super) fn new_emitter<'a>(out: &'a mut dyn Write, gp: &GcodeParams) -> Emitter<'a> {
     let (scale, decimals) = match gp.units {
         GcodeUnits::Mm => (1.0, 4),
         GcodeUnits::Inch => (1.0 / 25.4, 5),
     };
     Emitter {
         out,
+        offset: [0.0; 2],
         lines: 0,
         scale,
         decimals,

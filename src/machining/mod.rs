@@ -10,6 +10,7 @@
 //! - [`toolpath`]: collinear point reduction of scan lines;
 //! - [`gcode`]: streaming G-code writer (LinuxCNC, GRBL, Mach3) and time estimates;
 //! - [`safety`]: machine-limit checks run before any G-code byte is written;
+//! - [`panel`]: one program for a panel of tiles, safe moves between them;
 //! - [`milled`]: the as-milled surface (lower envelope of the swept tool);
 //! - [`export`]: binary STL and 16-bit PNG height map;
 //! - [`bench`]: stand-in fields and parameters for `glint bench`.
@@ -26,6 +27,7 @@ pub mod dropcutter;
 pub mod export;
 pub mod gcode;
 pub mod milled;
+pub mod panel;
 pub mod raster;
 pub mod safety;
 pub mod surface;

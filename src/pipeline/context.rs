@@ -75,11 +75,20 @@ impl<'a> TileContext<'a> {
             None => None,
         };
         Ok(TileContext {
+            target_file,
+            ..Self::settings_only(project, tile)
+        })
+    }
+
+    /// The tile's settings without its target's file: enough for the parameters of stages
+    /// that do not read the target (the panel's program takes the machine's from here).
+    pub fn settings_only(project: &'a Project, tile: &'a Tile) -> Self {
+        TileContext {
             project,
             tile,
-            target_file,
+            target_file: None,
             glint_version: crate::VERSION.to_string(),
-        })
+        }
     }
 
     pub fn design(&self) -> &DesignSection {

@@ -83,6 +83,7 @@ pub fn export_sim(
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: false,
         remote: None,
+        inflight: Default::default(),
     };
     let mut out = Vec::new();
     for tile in &project.tiles {

@@ -13,6 +13,7 @@
 pub mod artifacts;
 pub mod context;
 pub mod crosscheck;
+pub mod panel;
 pub mod stages;
 
 use std::collections::BTreeMap;
@@ -33,6 +34,8 @@ pub struct TileProducts {
     pub files: Vec<(String, Arc<Vec<u8>>)>,
     pub figures: BTreeMap<String, f64>,
     pub warnings: Vec<String>,
+    /// What the panel's program and preview take from the tile, when `[panel]` places it.
+    pub panel_piece: Option<panel::PanelPieceData>,
 }
 
 /// Every stage of a tile, in an order where each comes after the stages it reads. Names,
@@ -257,7 +260,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
                             Ok((milled, preview?, simulate_milled?))
                         },
                     );
-                    Ok((toolpath?, milled_branch?))
+                    Ok((dropcutter, toolpath?, milled_branch?))
                 },
                 || {
                     w.eval::<SimulateStage>(SimulateIn {
@@ -269,7 +272,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         },
     );
     let surface = surface?;
-    let (toolpath, (milled, preview, simulate_milled)) = machining?;
+    let (dropcutter, toolpath, (milled, preview, simulate_milled)) = machining?;
     let simulate = simulate?;
     let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
         target: &target,
@@ -362,10 +365,26 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         files.push((name.clone(), Arc::new(bytes.clone())));
     }
     files.sort_by(|a, b| a.0.cmp(&b.0));
+    let placed = cx
+        .project
+        .panel
+        .as_ref()
+        .is_some_and(|p| p.placements.iter().any(|pl| pl.name == *t));
+    let panel_piece = if placed {
+        Some(panel::PanelPieceData {
+            toolpath: value(t, &dropcutter)?,
+            integrated: value(t, &integrate)?,
+            minutes: value(t, &toolpath)?.stats.minutes_total,
+            design: dropcutter.digest,
+        })
+    } else {
+        None
+    };
     Ok(TileProducts {
         files,
         figures: report_v.figures.clone(),
         warnings: report_v.warnings.clone(),
+        panel_piece,
     })
 }
 
@@ -408,6 +427,7 @@ pub fn graph_dot(
         cancel: Arc::new(AtomicBool::new(false)),
         dry_run: true,
         remote: None,
+        inflight: Default::default(),
     };
     for tile in &project.tiles {
         // A dry run stops each branch at its first stage without a cached answer.

@@ -13,6 +13,7 @@ mod convert;
 pub mod diagnostics;
 pub mod files;
 pub mod model;
+pub mod panel;
 pub mod schema;
 mod validate;
 
@@ -109,6 +110,8 @@ pub struct Project {
     pub mm: f64,
     /// The machine's tool, looked up in `[tools]` when `machine.tool` names one.
     pub tool: Sourced<ToolDef>,
+    /// `[panel]`, resolved: where each tile is milled on the one stock.
+    pub panel: Option<panel::Panel>,
 }
 
 impl Project {
@@ -532,6 +535,18 @@ pub fn load_str(path: &Path, source: String) -> Result<Project, ProjectError> {
             );
         }
     }
+    let mut panel = None;
+    if let (Some(def), true) = (&pf.panel, errs.is_empty()) {
+        match panel::resolve(&pf, def, &tiles, mm) {
+            Ok(p) => panel = Some(p),
+            Err(problems) => {
+                for (key, message, help) in problems {
+                    let (s, k) = at(&key);
+                    errs.push(diag(s, k, message).with_help(help));
+                }
+            }
+        }
+    }
     let Some(tool) = tool.filter(|_| errs.is_empty()) else {
         return Err(ProjectError(errs));
     };
@@ -543,6 +558,7 @@ pub fn load_str(path: &Path, source: String) -> Result<Project, ProjectError> {
         tiles,
         mm,
         tool,
+        panel,
     })
 }
 

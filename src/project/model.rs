@@ -38,6 +38,47 @@ pub struct ProjectFile {
     /// The tiles to build (at least one).
     #[schemars(length(min = 1, max = 256))]
     pub tile: Vec<TileSettings>,
+    /// Lay tiles out on one stock, milled by one program (issue 14).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub panel: Option<PanelDef>,
+}
+
+/// A panel: tiles laid out on one stock and milled by one program, `panel.gcode`, that
+/// retracts to safe Z, rapids and re-approaches between tiles. Give `grid` or `positions`.
+/// Lengths are in the project's units, in the machine's XY frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PanelDef {
+    /// Rows of tile names, read as on a page: the first row is the back of the panel
+    /// (largest y), the last row sits on the origin; names run along +x. A tile may appear
+    /// many times; `""` leaves a cell empty. Columns are as wide as their widest tile and
+    /// rows as deep as their deepest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(length(min = 1, max = 64))]
+    pub grid: Option<Vec<Vec<String>>>,
+    /// Tiles placed by hand: each tile's corner (lowest x and y) relative to the origin.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(length(min = 1, max = 4096))]
+    pub positions: Option<Vec<PlacementDef>>,
+    /// Uncut stock between neighbouring tiles (grid), or the least allowed (positions). It
+    /// must be at least the tool's cutting radius at the deepest cut, or milling one tile's
+    /// edge would cut into its neighbour.
+    #[serde(default)]
+    #[schemars(range(min = 0.0, max = 10000.0))]
+    pub gap: f64,
+    /// Corner (lowest x and y) of the panel in the machine's work frame.
+    #[serde(default)]
+    pub origin: [f64; 2],
+}
+
+/// One tile of a panel placed by hand.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlacementDef {
+    /// Name of a `[[tile]]`.
+    pub tile: String,
+    /// Its corner (lowest x and y), relative to the panel's origin.
+    pub at: [f64; 2],
 }
 
 /// Length unit of the project file.

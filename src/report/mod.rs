@@ -8,6 +8,7 @@
 
 pub mod figure;
 pub mod model;
+pub mod panel;
 
 use std::collections::BTreeMap;
 

@@ -232,7 +232,7 @@ impl FromTile for ToolpathParams {
 }
 
 impl ToolpathParams {
-    fn gcode_params(&self) -> machining::GcodeParams {
+    pub(crate) fn gcode_params(&self) -> machining::GcodeParams {
         let mm = self.units.mm();
         let feed = *self.feed;
         machining::GcodeParams {
@@ -255,7 +255,7 @@ impl ToolpathParams {
         }
     }
 
-    fn limits(&self) -> machining::MachineLimits {
+    pub(crate) fn limits(&self) -> machining::MachineLimits {
         let mm = self.units.mm();
         let e = *self.envelope;
         machining::MachineLimits {

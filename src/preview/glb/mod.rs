@@ -10,6 +10,7 @@
 //! proper rotation (det = +1), so counter-clockwise winding seen from outside is preserved.
 
 mod mesh;
+mod panel;
 
 use super::{check_finite, PreviewError};
 use crate::types::{FacetField, HeightRaster};
@@ -19,6 +20,8 @@ use json::validation::USize64;
 use mesh::{raster_mesh, tile_mesh, validate_facets, validate_raster, MeshBuf};
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
+
+pub use panel::{panel_glb, PanelTile};
 
 /// The preview's surface finish: a metallic PBR material.
 #[derive(Clone, Debug, PartialEq)]

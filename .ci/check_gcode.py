@@ -75,6 +75,10 @@ def main(out):
         project = pathlib.Path("projects") / (gcode.parent.parent.name + ".toml")
         check(gcode, project)
         n += 1
+    # A panel's one program (issue 14) sits beside its tile folders.
+    for gcode in sorted(out.glob("*/panel.gcode")):
+        check(gcode, pathlib.Path("projects") / (gcode.parent.name + ".toml"))
+        n += 1
     assert n >= 6, f"expected G-code for every example, found {n}"
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@
 
 pub mod figure;
 pub mod model;
+pub mod panel;
 pub mod view3d;
 
 use std::collections::BTreeMap;

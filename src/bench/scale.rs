@@ -58,13 +58,13 @@ pub(super) fn bench_scale(quick: bool) -> Res<()> {
 fn resized(text: &str, n: usize, size: f64) -> Res<String> {
     let mut doc: toml_edit::DocumentMut = text.parse()?;
     doc["defaults"]["facet_size"] = toml_edit::value(size);
+    // The relief deepens with the tile's width (a 76.2 mm tile against 30.5 mm), and the
+    // spiral's 1/4 in stock is too thin for it: give the large tile a 1 in block.
+    doc["machine"]["stock"]["thickness"] = toml_edit::value(25.4);
     let tile = doc["tile"]
         .as_array_of_tables_mut()
         .and_then(|t| t.get_mut(0))
         .ok_or("projects/spiral.toml has no [[tile]]")?;
-    // The relief deepens with the tile's width (a 76.2 mm tile against 30.5 mm), and the
-    // spiral's 1/4 in stock is too thin for it: give the large tile a 1 in block.
-    doc["machine"]["stock"]["thickness"] = toml_edit::value(25.4);
     let mut facets = toml_edit::Array::new();
     facets.push(n as i64);
     facets.push(n as i64);

@@ -42,4 +42,20 @@ for gcode in "$OUT"/*/*/*.gcode; do
   n=$((n + 1))
 done
 [ "$n" -ge 6 ] || { echo "FAILED: expected every example's G-code, found $n"; exit 1; }
+# A panel's one program (out/<project>/panel.gcode): the interpreter must read it without an
+# error. Its moves are the tiles' own moves shifted in X/Y (tests/panel.rs checks them
+# against every tile's surface); the dense check above runs per tile.
+for gcode in "$OUT"/*/panel.gcode; do
+  [ -f "$gcode" ] || continue
+  project=$(basename "$(dirname "$gcode")")
+  base="$WORK/$project-panel"
+  : > "$base.var"
+  if ! HOME="$PWD/$WORK/home" rs274 -t "$WORK/tool.tbl" -v "$base.var" -g "$gcode" "$base.canon" \
+      > "$base.log" 2>&1 || grep -qv '^executing$' "$base.log"; then
+    echo "FAILED $project/panel.gcode: the interpreter reported:"
+    cat "$base.log"
+    exit 1
+  fi
+  echo "ok $project/panel.gcode: $(grep -c . "$base.canon") canonical calls, no interpreter error"
+done
 echo "LinuxCNC: $n programs interpreted without an error, every check passed"

@@ -412,6 +412,10 @@ fn no_cutting_move_passes_under_the_design_surface() {
         let text = std::fs::read_to_string(dir.join(format!("{tile}.gcode"))).unwrap();
         let moves = parse_gcode(&text);
         let every = name.starts_with("spiral/");
+        // One move in 50, or more on small programs (the panel's 20×20 tiles at a 0.002 in
+        // step), so that every tile still has over 1000 moves checked.
+        let feeds = moves.iter().filter(|m| m.feed).count() as u64;
+        let stride = (feeds / 2000).clamp(1, 50);
         let mut seed = 0x1010_u64;
         let cuts: Vec<_> = moves
             .iter()
@@ -420,7 +424,7 @@ fn no_cutting_move_passes_under_the_design_surface() {
                 seed ^= seed << 13;
                 seed ^= seed >> 7;
                 seed ^= seed << 17;
-                every || seed.is_multiple_of(50)
+                every || seed.is_multiple_of(stride)
             })
             .collect();
         assert!(cuts.len() > 1000, "{name}: {} cutting moves", cuts.len());

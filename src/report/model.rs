@@ -260,9 +260,11 @@ pub struct FidelityPair {
 pub struct ToolAware {
     /// `[design] tool_aware`.
     pub enabled: bool,
-    #[schemars(required)]
+    // schemars inlines `Variant` here as `"type": "object"` without the `null` that
+    // `tool_aware = false` writes for `on`: name both types.
+    #[schemars(required, extend("type" = ["object", "null"]))]
     pub on: Option<Variant>,
-    #[schemars(required)]
+    #[schemars(required, extend("type" = ["object", "null"]))]
     pub off: Option<Variant>,
 }
 

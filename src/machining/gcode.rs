@@ -401,15 +401,8 @@ pub(super) fn tool_text(tool: &Tool) -> String {
     }
 }
 
-fn header_lines(
-    tp: &Toolpath,
-    tool: &Tool,
-    gp: &GcodeParams,
-    limits: &MachineLimits,
-    stats: &GcodeStats,
-) -> Vec<String> {
-    let f2 = |v: f64| fmt_fixed(v, 2);
-    let f4 = |v: f64| fmt_fixed(v, 4);
+/// The dialect and units as the header names them (shared with the panel program).
+pub(super) fn header_names(gp: &GcodeParams) -> (&'static str, &'static str) {
     let dialect = match gp.dialect {
         Dialect::Linuxcnc => "linuxcnc",
         Dialect::Grbl => "grbl",
@@ -419,6 +412,19 @@ fn header_lines(
         GcodeUnits::Mm => "mm",
         GcodeUnits::Inch => "inch",
     };
+    (dialect, units)
+}
+
+fn header_lines(
+    tp: &Toolpath,
+    tool: &Tool,
+    gp: &GcodeParams,
+    limits: &MachineLimits,
+    stats: &GcodeStats,
+) -> Vec<String> {
+    let f2 = |v: f64| fmt_fixed(v, 2);
+    let f4 = |v: f64| fmt_fixed(v, 4);
+    let (dialect, units) = header_names(gp);
     let mut h = vec![
         format!("glint {}", gp.header.glint_version),
         format!("project: {}", gp.header.project),

@@ -20,10 +20,10 @@ use std::io::Write;
 
 use super::dropcutter::Dropper;
 use super::gcode::{
-    blending_lines, body, fmt_fixed, new_emitter, postamble, preamble, tool_text, Ctx, Emitter,
-    Null,
+    blending_lines, body, fmt_fixed, header_names, new_emitter, postamble, preamble, tool_text,
+    Ctx, Emitter, Null,
 };
-use super::{check_safety, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError};
+use super::{check_safety, Dialect, GcodeParams, MachineLimits, MachiningError};
 use super::{safety::cutting_width_mm, Toolpath};
 use crate::types::{FacetField, Tool};
 
@@ -212,15 +212,7 @@ fn header_lines(
 ) -> Vec<String> {
     let f2 = |v: f64| fmt_fixed(v, 2);
     let f4 = |v: f64| fmt_fixed(v, 4);
-    let dialect = match gp.dialect {
-        Dialect::Linuxcnc => "linuxcnc",
-        Dialect::Grbl => "grbl",
-        Dialect::Mach3 => "mach3",
-    };
-    let units = match gp.units {
-        GcodeUnits::Mm => "mm",
-        GcodeUnits::Inch => "inch",
-    };
+    let (dialect, units) = header_names(gp);
     let [lo, hi] = stats.bounds;
     let mut h = vec![
         format!("glint {}", gp.header.glint_version),

@@ -72,6 +72,18 @@ fn to_gltf_dir(n: [f64; 3]) -> [f32; 3] {
     [n[0] as f32, n[2] as f32, (-n[1]) as f32]
 }
 
+/// Give the serialised document's nodes their names: gltf-json only has `name` fields with
+/// its `names` feature (see [`from_json`]).
+fn name_nodes(doc: &mut serde_json::Value, names: &[(usize, String)]) {
+    if let Some(nodes) = doc.get_mut("nodes").and_then(|n| n.as_array_mut()) {
+        for (i, name) in names {
+            if let Some(obj) = nodes.get_mut(*i).and_then(|n| n.as_object_mut()) {
+                obj.insert("name".to_string(), serde_json::Value::from(name.as_str()));
+            }
+        }
+    }
+}
+
 /// Builds a gltf-json object from the fields it needs. Several gltf-json types have no
 /// `Default` and a `name` field that exists only with the crate's `names` feature (which
 /// the `gltf` dev-dependency switches on in tests), so a struct literal cannot compile in
@@ -305,13 +317,7 @@ pub fn glb(
     // feature (see `from_json`). serde_json's map keeps a fixed key order, so the text is
     // a pure function of the document.
     let mut doc = serde_json::to_value(&root).map_err(|e| PreviewError::Gltf(e.to_string()))?;
-    if let Some(nodes) = doc.get_mut("nodes").and_then(|n| n.as_array_mut()) {
-        for (i, name) in &names {
-            if let Some(obj) = nodes.get_mut(*i).and_then(|n| n.as_object_mut()) {
-                obj.insert("name".to_string(), serde_json::Value::from(name.as_str()));
-            }
-        }
-    }
+    name_nodes(&mut doc, &names);
     if let Some(meshes) = doc.get_mut("meshes").and_then(|n| n.as_array_mut()) {
         for (i, name) in ["tile", "as-milled"].iter().enumerate() {
             if let Some(obj) = meshes.get_mut(i).and_then(|n| n.as_object_mut()) {

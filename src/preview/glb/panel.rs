@@ -125,13 +125,7 @@ pub fn panel_glb(
 
     // Names after serialisation, as in `glb` (gltf-json's `names` feature).
     let mut doc = serde_json::to_value(&root).map_err(|e| PreviewError::Gltf(e.to_string()))?;
-    if let Some(nodes) = doc.get_mut("nodes").and_then(|n| n.as_array_mut()) {
-        for (i, name) in &names {
-            if let Some(obj) = nodes.get_mut(*i).and_then(|n| n.as_object_mut()) {
-                obj.insert("name".to_string(), serde_json::Value::from(name.as_str()));
-            }
-        }
-    }
+    super::name_nodes(&mut doc, &names);
     if let Some(ms) = doc.get_mut("meshes").and_then(|n| n.as_array_mut()) {
         for (obj, t) in ms.iter_mut().zip(tiles) {
             if let Some(obj) = obj.as_object_mut() {

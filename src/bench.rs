@@ -9,9 +9,12 @@
 //! - `watch`: time from saving a feed edit to updated G-code under `glint watch`;
 //! - `scale` (only when named: it takes minutes): the spiral at 300×300 facets against the
 //!   30×30 one, cold builds in child processes, with peak RSS and per-facet quality;
+//! - `panel` (only when named: two cold builds, about a minute): the 16-tile panel
+//!   against one of its tiles, cold builds in child processes, with the panel's CPU/wall;
 //! - `peers` (only when named: it needs the peers' Python venv): the drop-cutter against
 //!   OpenCAMLib, the ray tracer against Mitsuba 3, the integration against NumPy's FFT.
 
+mod panel;
 mod peers;
 mod scale;
 
@@ -97,6 +100,9 @@ pub fn run(quick: bool, only: &[String]) -> Res<()> {
     }
     if only.iter().any(|o| o == "scale") {
         scale::bench_scale(quick)?;
+    }
+    if only.iter().any(|o| o == "panel") {
+        panel::bench_panel()?;
     }
     Ok(())
 }

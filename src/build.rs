@@ -13,18 +13,17 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::engine::{
-    remote::Remote, store, Engine, Event, Sink, Source, Status, Store, TileFailure,
+    remote::Remote, store, Digest, Engine, Event, Sink, Source, Status, Store, TileFailure,
 };
-use crate::pipeline::{self, TileProducts};
-use crate::project::{self, Project};
+use crate::pipeline::{self, panel::PanelPieceData, TileContext};
+use crate::project::{self, Project, Tile};
 
 /// Where a build reads and writes.
 #[derive(Debug, Clone, Default)]
@@ -194,34 +193,76 @@ pub fn build(
         .iter()
         .filter(|t| opts.tiles.is_empty() || opts.tiles.contains(&t.name))
         .collect();
-    let results: Vec<Result<TileProducts, TileFailure>> = selected
-        .par_iter()
-        .map(|tile| pipeline::build_tile(&engine, project, tile))
-        .collect();
+    let panel_wanted = project.panel.as_ref().filter(|p| {
+        // Written when every tile it places was built now (`--tile` may select others).
+        p.placements
+            .iter()
+            .all(|pl| selected.iter().any(|t| t.name == pl.name))
+    });
+    // Staging leftovers of a killed build go before anything is written (tiles and the
+    // panel's temporary program are written while others still build).
+    remove_leftovers(&out_dir);
+    let plan = Schedule::of(project, &selected);
+    let slots: Vec<Mutex<Option<Done>>> = selected.iter().map(|_| Mutex::new(None)).collect();
+    let firsts_left = AtomicUsize::new(plan.firsts);
+    let early_panel: Mutex<Option<EarlyPanel>> = Mutex::new(None);
+    // Every design first, its copies after (FIFO, so both threads take the distinct designs
+    // before any copy that would wait on one); each tile writes its folder as it finishes.
+    // Once every design is built, the panel's program is made from them while the copies
+    // (which only add their named program and report) still build.
+    rayon::scope_fifo(|s| {
+        for &i in &plan.order {
+            let (engine, slots, plan, out_dir) = (&engine, &slots, &plan, &out_dir);
+            let (firsts_left, early_panel, selected) = (&firsts_left, &early_panel, &selected);
+            s.spawn_fifo(move |_| {
+                let tile = selected[i];
+                let done = match pipeline::build_tile(engine, project, tile) {
+                    Ok(mut products) => Done {
+                        piece: products.panel_piece.take(),
+                        written: materialise(out_dir, &tile.name, &products.files),
+                        result: Ok((products.figures, products.warnings)),
+                    },
+                    Err(f) => Done {
+                        piece: None,
+                        written: Ok(()),
+                        result: Err(f),
+                    },
+                };
+                *slots[i].lock().expect("slot") = Some(done);
+                let last_first =
+                    plan.first_of[i] == i && firsts_left.fetch_sub(1, Ordering::AcqRel) == 1;
+                if let (true, Some(panel)) = (last_first, panel_wanted) {
+                    *early_panel.lock().expect("panel") =
+                        EarlyPanel::make(project, out_dir, panel, selected, plan, slots);
+                }
+            });
+        }
+    });
 
     let mut tiles = Vec::new();
     let mut cancelled = false;
     let mut pieces = BTreeMap::new();
-    remove_leftovers(&out_dir);
-    for (tile, result) in selected.iter().zip(results) {
+    for (tile, slot) in selected.iter().zip(slots) {
         let dir = out_dir.join(&tile.name);
-        match result {
-            Ok(mut products) => {
-                if let Some(piece) = products.panel_piece.take() {
+        let done = slot
+            .into_inner()
+            .expect("slot")
+            .expect("every tile's job ran");
+        match done.result {
+            Ok((figures, warnings)) => {
+                if let Some(piece) = done.piece {
                     pieces.insert(tile.name.clone(), piece);
                 }
-                materialise(&out_dir, &tile.name, &products.files).map_err(|source| {
-                    BuildError::Output {
-                        path: dir.clone(),
-                        source,
-                    }
+                done.written.map_err(|source| BuildError::Output {
+                    path: dir.clone(),
+                    source,
                 })?;
                 tiles.push(TileResult {
                     tile: tile.name.clone(),
                     ok: true,
                     error: None,
-                    figures: products.figures,
-                    warnings: products.warnings,
+                    figures,
+                    warnings,
                     out_dir: dir,
                     setting_error: None,
                 });
@@ -245,17 +286,10 @@ pub fn build(
             }
         }
     }
-    let panel = match &project.panel {
-        // Written when every tile it places was built now (`--tile` may select others).
-        Some(p)
-            if p.placements
-                .iter()
-                .all(|pl| selected.iter().any(|t| t.name == pl.name)) =>
-        {
-            Some(write_panel(project, &out_dir, &pieces, p))
-        }
-        _ => None,
-    };
+    let panel = panel_wanted.map(|p| {
+        let early = early_panel.into_inner().expect("panel");
+        write_panel(project, &out_dir, &pieces, p, early)
+    });
     if tiles.iter().any(|t| t.ok) {
         // `--tile` builds some tiles; the index still lists every tile of the project, the
         // others as their last build left them.
@@ -424,15 +458,122 @@ fn exchange(_a: &Path, _b: &Path) -> io::Result<()> {
     Err(io::Error::other("no atomic exchange on this platform"))
 }
 
-/// `panel.gcode` (streamed to a temporary file, fsynced, renamed), `panel.glb` and
-/// `panel.html` beside the tile folders; each replaced atomically. Nothing is replaced
-/// when the program cannot be written (a placed tile failed, the gap or envelope is too
-/// small).
+/// What one tile's job leaves for the summary: its figures and warnings (or failure), its
+/// panel piece, and whether its folder was written.
+struct Done {
+    result: Result<(BTreeMap<String, f64>, Vec<String>), TileFailure>,
+    piece: Option<PanelPieceData>,
+    written: io::Result<()>,
+}
+
+/// The order tiles build in: the first tile of each design, then the copies (which find
+/// every design stage in the cache instead of waiting on a run in flight).
+struct Schedule {
+    /// Indices into the selected tiles, in the order their jobs are queued.
+    order: Vec<usize>,
+    /// For each selected tile, the index of the first selected tile of its design.
+    first_of: Vec<usize>,
+    /// How many designs (first tiles) there are.
+    firsts: usize,
+}
+
+impl Schedule {
+    fn of(project: &Project, selected: &[&Tile]) -> Self {
+        let mut seen: Vec<(Digest, usize)> = Vec::new();
+        let mut first_of = Vec::with_capacity(selected.len());
+        for (i, tile) in selected.iter().enumerate() {
+            // A tile whose context fails is its own design (its build reports the error).
+            let signature = TileContext::new(project, tile)
+                .ok()
+                .map(|cx| pipeline::design_signature(&cx));
+            let first = signature.and_then(|d| seen.iter().find(|s| s.0 == d).map(|s| s.1));
+            match (first, signature) {
+                (Some(f), _) => first_of.push(f),
+                (None, d) => {
+                    if let Some(d) = d {
+                        seen.push((d, i));
+                    }
+                    first_of.push(i);
+                }
+            }
+        }
+        let (mut order, copies): (Vec<usize>, Vec<usize>) =
+            (0..selected.len()).partition(|&i| first_of[i] == i);
+        let firsts = order.len();
+        order.extend(copies);
+        Schedule {
+            order,
+            first_of,
+            firsts,
+        }
+    }
+}
+
+/// The panel's program (in a temporary file beside its destination), preview and page.
+struct MadePanel {
+    products: pipeline::panel::PanelProducts,
+    gcode: tempfile::NamedTempFile,
+}
+
+/// The panel made from each design's first tile while the copies still built, with the
+/// pieces it took for every placed tile (checked against the copies' own afterwards).
+struct EarlyPanel {
+    used: BTreeMap<String, PanelPieceData>,
+    made: Result<MadePanel, String>,
+}
+
+impl EarlyPanel {
+    /// `None` when a design's first tile has no piece (it failed): the panel is then made,
+    /// or refused, from the tiles as built.
+    fn make(
+        project: &Project,
+        out_dir: &Path,
+        panel: &project::panel::Panel,
+        selected: &[&Tile],
+        plan: &Schedule,
+        slots: &[Mutex<Option<Done>>],
+    ) -> Option<Self> {
+        let mut used = BTreeMap::new();
+        for pl in &panel.placements {
+            let i = selected.iter().position(|t| t.name == pl.name)?;
+            let slot = slots[plan.first_of[i]].lock().expect("slot");
+            used.insert(pl.name.clone(), slot.as_ref()?.piece.clone()?);
+        }
+        let made = make_panel(project, out_dir, &used);
+        Some(EarlyPanel { used, made })
+    }
+}
+
+/// Stream the panel's program to a temporary file in `out_dir` (fsynced) and make its
+/// preview and page.
+fn make_panel(
+    project: &Project,
+    out_dir: &Path,
+    pieces: &BTreeMap<String, PanelPieceData>,
+) -> Result<MadePanel, String> {
+    fs::create_dir_all(out_dir).map_err(|e| e.to_string())?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".tmp-panel-")
+        .tempfile_in(out_dir)
+        .map_err(|e| e.to_string())?;
+    let mut file = io::BufWriter::new(tmp);
+    let products = pipeline::panel::panel_products(project, pieces, &mut file)?;
+    let gcode = file.into_inner().map_err(|e| e.to_string())?;
+    gcode.as_file().sync_all().map_err(|e| e.to_string())?;
+    Ok(MadePanel { products, gcode })
+}
+
+/// `panel.gcode`, `panel.glb` and `panel.html` beside the tile folders; each replaced
+/// atomically. Nothing is replaced when the program cannot be written (a placed tile
+/// failed, the gap or envelope is too small). The early panel is used when every piece it
+/// took is the one its tile built (always, unless the design signature missed a setting);
+/// otherwise the panel is made again here from the tiles as built.
 fn write_panel(
     project: &Project,
     out_dir: &Path,
-    pieces: &BTreeMap<String, pipeline::panel::PanelPieceData>,
+    pieces: &BTreeMap<String, PanelPieceData>,
     panel: &project::panel::Panel,
+    early: Option<EarlyPanel>,
 ) -> PanelResult {
     let mut result = PanelResult {
         ok: false,
@@ -443,24 +584,25 @@ fn write_panel(
         lines: 0,
         out_dir: out_dir.to_path_buf(),
     };
-    let written = (|| -> Result<pipeline::panel::PanelProducts, String> {
-        fs::create_dir_all(out_dir).map_err(|e| e.to_string())?;
-        let tmp = tempfile::Builder::new()
-            .prefix(".tmp-panel-")
-            .tempfile_in(out_dir)
+    let early = early.filter(|e| {
+        e.used
+            .iter()
+            .all(|(name, used)| pieces.get(name).is_some_and(|p| p.same_as(used)))
+    });
+    let made = match early {
+        Some(e) => e.made,
+        None => make_panel(project, out_dir, pieces),
+    };
+    let written = made.and_then(|m| {
+        store::write_atomic(&out_dir.join("panel.glb"), &m.products.glb)
             .map_err(|e| e.to_string())?;
-        let mut file = io::BufWriter::new(tmp);
-        let products = pipeline::panel::panel_products(project, pieces, &mut file)?;
-        let tmp = file.into_inner().map_err(|e| e.to_string())?;
-        tmp.as_file().sync_all().map_err(|e| e.to_string())?;
-        store::write_atomic(&out_dir.join("panel.glb"), &products.glb)
+        store::write_atomic(&out_dir.join("panel.html"), m.products.html.as_bytes())
             .map_err(|e| e.to_string())?;
-        store::write_atomic(&out_dir.join("panel.html"), products.html.as_bytes())
+        m.gcode
+            .persist(out_dir.join("panel.gcode"))
             .map_err(|e| e.to_string())?;
-        tmp.persist(out_dir.join("panel.gcode"))
-            .map_err(|e| e.to_string())?;
-        Ok(products)
-    })();
+        Ok(m.products)
+    });
     match written {
         Ok(p) => {
             result.ok = true;

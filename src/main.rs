@@ -144,8 +144,10 @@ enum Command {
         #[arg(long)]
         quick: bool,
         /// Only the named benchmarks (warm, anneal, sampling, dropcutter, raytrace, watch;
-        /// `scale`, the 300×300 spiral against the 30×30 one, and `peers`, glint against
-        /// OpenCAMLib, Mitsuba 3 and NumPy, run only when named).
+        /// `scale`, the 300×300 spiral against the 30×30 one, `panel`, the 16-tile panel
+        /// against one 20×20 tile (wall-time ratio, goal ≤ 9×, and the panel's CPU/wall,
+        /// goal ≥ 1.7 on 2 cores), and `peers`, glint against OpenCAMLib, Mitsuba 3 and
+        /// NumPy, run only when named).
         only: Vec<String>,
     },
 }

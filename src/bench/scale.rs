@@ -126,7 +126,7 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
 
 /// Reap the child and return its exit status and resource usage (its own peak RSS, which
 /// `getrusage(RUSAGE_CHILDREN)` would mix with earlier children).
-fn wait_with_usage(pid: libc::pid_t) -> Res<(i32, libc::rusage)> {
+pub(super) fn wait_with_usage(pid: libc::pid_t) -> Res<(i32, libc::rusage)> {
     let mut status = 0;
     // SAFETY: rusage is plain old data; wait4 fills it for the child we spawned.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };

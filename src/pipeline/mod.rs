@@ -376,6 +376,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
             integrated: value(t, &integrate)?,
             minutes: value(t, &toolpath)?.stats.minutes_total,
             design: dropcutter.digest,
+            integrated_digest: integrate.digest,
         })
     } else {
         None
@@ -386,6 +387,37 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         warnings: report_v.warnings.clone(),
         panel_piece,
     })
+}
+
+/// A digest of every setting the design chain reads, `target` through `dropcutter`: tiles
+/// with equal signatures reach equal keys for all those stages whatever their names (the
+/// keys hash exactly these parameters and the chain's own outputs), so they are one design.
+/// The build uses it only to schedule (each design first, its copies after) and to start
+/// the panel early, which it checks against the built tiles: it never changes a byte.
+pub fn design_signature(cx: &TileContext) -> crate::engine::Digest {
+    fn add<S: Stage>(h: &mut blake3::Hasher, cx: &TileContext)
+    where
+        S::Params: FromTile,
+    {
+        let params = crate::engine::flatten_params(&S::Params::from_tile(cx));
+        h.update(S::NAME.as_bytes());
+        h.update(&[0]);
+        h.update(
+            serde_json::to_string(&params)
+                .expect("params serialise")
+                .as_bytes(),
+        );
+        h.update(&[0]);
+    }
+    let mut h = blake3::Hasher::new();
+    add::<TargetStage>(&mut h, cx);
+    add::<DeconvolveStage>(&mut h, cx);
+    add::<RecenterStage>(&mut h, cx);
+    add::<SampleStage>(&mut h, cx);
+    add::<ArrangeStage>(&mut h, cx);
+    add::<IntegrateStage>(&mut h, cx);
+    add::<DropCutterStage>(&mut h, cx);
+    h.finalize()
 }
 
 /// Collects which stages are fresh, for `glint graph`.

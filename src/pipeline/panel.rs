@@ -18,6 +18,7 @@ use crate::project::Project;
 use crate::report::panel::{PanelPage, PanelRow};
 
 /// What the panel takes from one built tile.
+#[derive(Clone)]
 pub struct PanelPieceData {
     /// The drop-cutter's reduced toolpath, in the tile's frame.
     pub toolpath: Arc<Toolpath>,
@@ -26,6 +27,17 @@ pub struct PanelPieceData {
     pub minutes: f64,
     /// The toolpath's digest: tiles with equal digests are the same design.
     pub design: crate::engine::Digest,
+    /// The facets' digest (with `design` and `minutes`, what makes two pieces the same).
+    pub integrated_digest: crate::engine::Digest,
+}
+
+impl PanelPieceData {
+    /// Whether `other` gives the panel the same bytes as this piece.
+    pub fn same_as(&self, other: &PanelPieceData) -> bool {
+        self.design == other.design
+            && self.integrated_digest == other.integrated_digest
+            && self.minutes.to_bits() == other.minutes.to_bits()
+    }
 }
 
 /// The panel's preview and page; the program went to the writer.

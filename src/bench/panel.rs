@@ -1,0 +1,118 @@
+//! `glint bench panel`: the shipped 16-tile panel (8 distinct 20×20 designs) against one of
+//! its 20×20 tiles alone, both built cold in this run, each in a child `glint build` with
+//! fresh output and cache folders (issue 14: the panel in ≤ 9× one tile's wall time, with
+//! CPU time ÷ wall time ≥ 1.7 on 2 cores).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use super::{scale::wait_with_usage, workspace, Res};
+
+/// What one cold build measured, and the panel figures its summary reported.
+struct Measured {
+    wall_s: f64,
+    cpu_s: f64,
+    tiles: usize,
+    /// Distinct designs among the placed tiles (0 for a project without `[panel]`).
+    distinct: usize,
+}
+
+pub(super) fn bench_panel() -> Res<()> {
+    let (dir, panel) = workspace("panel")?;
+    let tile = panel.with_file_name("panel-one-tile.toml");
+    std::fs::write(&tile, one_tile(&std::fs::read_to_string(&panel)?)?)?;
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let one = cold_build(&tile, dir.path())?;
+    let all = cold_build(&panel, dir.path())?;
+    println!(
+        "\n[panel] load average before: {}",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!(
+        "[panel] one 20×20 tile: cold {:.2} s (CPU {:.2} s, CPU/wall {:.2})",
+        one.wall_s,
+        one.cpu_s,
+        one.cpu_s / one.wall_s
+    );
+    println!(
+        "[panel] panel of {} tiles, {} distinct designs: cold {:.2} s (CPU {:.2} s)",
+        all.tiles, all.distinct, all.wall_s, all.cpu_s
+    );
+    println!(
+        "[panel] panel/tile wall-time ratio {:.2}× (goal ≤ 9); panel CPU/wall {:.2} (goal ≥ 1.7 on 2 cores)",
+        all.wall_s / one.wall_s,
+        all.cpu_s / all.wall_s
+    );
+    Ok(())
+}
+
+/// The panel project reduced to its first tile, without `[panel]`: the same design
+/// settings, one 20×20 tile.
+fn one_tile(text: &str) -> Res<String> {
+    let mut doc: toml_edit::DocumentMut = text.parse()?;
+    doc.remove("panel");
+    let tiles = doc["tile"]
+        .as_array_of_tables_mut()
+        .ok_or("projects/panel.toml has no [[tile]]")?;
+    if tiles.is_empty() {
+        return Err("projects/panel.toml has no [[tile]]".into());
+    }
+    while tiles.len() > 1 {
+        tiles.remove(tiles.len() - 1);
+    }
+    Ok(doc.to_string())
+}
+
+/// Build `project` cold in a child `glint build --message-format json`: wall and CPU time
+/// (user + system, from `wait4`, so only this child's), and the panel's counts from the
+/// `build-finished` event.
+fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
+    let stem = project.file_stem().and_then(|s| s.to_str()).unwrap_or("p");
+    let (out, cache) = (
+        root.join(format!("out-{stem}")),
+        root.join(format!("cache-{stem}")),
+    );
+    let events = root.join(format!("events-{stem}.jsonl"));
+    let start = Instant::now();
+    let child = Command::new(std::env::current_exe()?)
+        .arg("build")
+        .arg(project)
+        .arg("--out")
+        .arg(&out)
+        .arg("--cache")
+        .arg(&cache)
+        .args(["--message-format", "json"])
+        .stdout(std::fs::File::create(&events)?)
+        .stderr(Stdio::null())
+        .spawn()?;
+    let (status, usage) = wait_with_usage(child.id() as libc::pid_t)?;
+    let wall_s = start.elapsed().as_secs_f64();
+    if status != 0 {
+        return Err(format!(
+            "`glint build {}` failed (status {status})",
+            project.display()
+        )
+        .into());
+    }
+    let text = std::fs::read_to_string(&events)?;
+    let finished: serde_json::Value = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|e| e["reason"] == "build-finished")
+        .ok_or("the build printed no build-finished event")?;
+    let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0) as usize;
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    Ok(Measured {
+        wall_s,
+        cpu_s: tv(usage.ru_utime) + tv(usage.ru_stime),
+        tiles: match finished["panel"].is_object() {
+            true => count(&finished["panel"]["tiles"]),
+            false => finished["tiles"].as_array().map_or(0, Vec::len),
+        },
+        distinct: count(&finished["panel"]["distinct"]),
+    })
+}

@@ -5,7 +5,8 @@
 
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use super::{scale::wait_with_usage, workspace, Res};
 
@@ -13,6 +14,8 @@ use super::{scale::wait_with_usage, workspace, Res};
 struct Measured {
     wall_s: f64,
     cpu_s: f64,
+    /// The child's threads in state R (running or waiting for a core), on average.
+    runnable: f64,
     tiles: usize,
     /// Distinct designs among the placed tiles (0 for a project without `[panel]`).
     distinct: usize,
@@ -46,6 +49,12 @@ pub(super) fn bench_panel() -> Res<()> {
         "[panel] panel/tile wall-time ratio {:.2}× (goal ≤ 9); panel CPU/wall {:.2} (goal ≥ 1.7 on 2 cores)",
         all.wall_s / one.wall_s,
         all.cpu_s / all.wall_s
+    );
+    // On a shared machine CPU/wall also counts the time other processes held the cores;
+    // the threads that wanted a core show what the build would use with the cores free.
+    println!(
+        "[panel] panel threads runnable on average {:.2} (tile alone {:.2}): CPU/wall with the cores free",
+        all.runnable, one.runnable
     );
     Ok(())
 }
@@ -89,7 +98,15 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
         .stdout(std::fs::File::create(&events)?)
         .stderr(Stdio::null())
         .spawn()?;
-    let (status, usage) = wait_with_usage(child.id() as libc::pid_t)?;
+    let pid = child.id();
+    let stop = AtomicBool::new(false);
+    let (waited, runnable) = std::thread::scope(|s| {
+        let sampler = s.spawn(|| runnable_threads(pid, &stop));
+        let waited = wait_with_usage(pid as libc::pid_t);
+        stop.store(true, Ordering::Relaxed);
+        (waited, sampler.join().unwrap_or(0.0))
+    });
+    let (status, usage) = waited?;
     let wall_s = start.elapsed().as_secs_f64();
     if status != 0 {
         return Err(format!(
@@ -109,10 +126,60 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
     Ok(Measured {
         wall_s,
         cpu_s: tv(usage.ru_utime) + tv(usage.ru_stime),
+        runnable,
         tiles: match finished["panel"].is_object() {
             true => count(&finished["panel"]["tiles"]),
             false => finished["tiles"].as_array().map_or(0, Vec::len),
         },
         distinct: count(&finished["panel"]["distinct"]),
     })
+}
+
+/// Sample the threads of process `pid` every 10 ms until `stop`: the mean number in state
+/// R (running, or runnable and waiting for a core), from `/proc/<pid>/task/*/stat`.
+fn runnable_threads(pid: u32, stop: &AtomicBool) -> f64 {
+    let (mut sum, mut samples) = (0usize, 0usize);
+    while !stop.load(Ordering::Relaxed) {
+        if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+            sum += tasks
+                .flatten()
+                .filter(|t| {
+                    std::fs::read_to_string(t.path().join("stat"))
+                        .is_ok_and(|stat| task_state(&stat) == Some('R'))
+                })
+                .count();
+            samples += 1;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    sum as f64 / samples.max(1) as f64
+}
+
+/// The state letter of a `/proc/…/stat` line: the first field after the `(comm)`, which
+/// may itself hold spaces and parentheses.
+fn task_state(stat: &str) -> Option<char> {
+    let after = &stat[stat.rfind(')')? + 1..];
+    after.trim_start().chars().next()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_state_is_read_after_the_last_parenthesis() {
+        assert_eq!(task_state("42 (glint) R 1 42"), Some('R'));
+        assert_eq!(task_state("43 (rayon (x) 1) S 1 42"), Some('S'));
+        assert_eq!(task_state("44 no-comm"), None);
+    }
+
+    #[test]
+    fn one_tile_keeps_the_first_tile_and_drops_the_panel() {
+        let text = "[project]\nname = \"p\"\n[panel]\ngap = 3.0\n\n[[tile]]\nname = \"a\"\n\n[[tile]]\nname = \"b\"\n";
+        let doc: toml_edit::DocumentMut = one_tile(text).unwrap().parse().unwrap();
+        assert!(doc.get("panel").is_none());
+        let tiles = doc["tile"].as_array_of_tables().unwrap();
+        assert_eq!(tiles.len(), 1);
+        assert_eq!(tiles.get(0).unwrap()["name"].as_str(), Some("a"));
+    }
 }

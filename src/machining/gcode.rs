@@ -221,6 +221,47 @@ impl Emitter<'_> {
 
 /// `v` with `decimals` digits, trailing zeros and a bare "-0" removed.
 pub(crate) fn fmt_fixed(v: f64, decimals: usize) -> String {
+    fmt_fixed_integer(v, decimals).unwrap_or_else(|| fmt_fixed_exact(v, decimals))
+}
+
+/// [`fmt_fixed`] through an integer: `v·10^decimals` rounded, when the rounding is certain.
+/// The float product is within 2^-53 of the exact one, so away from a half (by far more
+/// than that error) it rounds as the exact decimal expansion does, which is what `format!`
+/// rounds; near a half, `None` leaves the tie to `format!`. Same bytes, without `format!`'s
+/// exact float-to-decimal conversion, which was most of writing a program.
+fn fmt_fixed_integer(v: f64, decimals: usize) -> Option<String> {
+    use std::fmt::Write as _;
+    if decimals > 9 {
+        return None;
+    }
+    let x = v * 10f64.powi(decimals as i32);
+    // |x| < 1e12: the product's error is below 2e-4, well inside the 1e-3 margin.
+    if !(x.abs() < 1e12) {
+        return None;
+    }
+    let rounded = x.round();
+    if ((x - rounded).abs() - 0.5).abs() < 1e-3 {
+        return None;
+    }
+    let n = rounded as i64;
+    let (magnitude, unit) = (n.unsigned_abs(), 10u64.pow(decimals as u32));
+    let mut s = String::with_capacity(24);
+    if n < 0 {
+        s.push('-');
+    }
+    let (int, mut frac, mut digits) = (magnitude / unit, magnitude % unit, decimals);
+    let _ = write!(s, "{int}");
+    if frac != 0 {
+        while frac % 10 == 0 {
+            frac /= 10;
+            digits -= 1;
+        }
+        let _ = write!(s, ".{frac:0digits$}");
+    }
+    Some(s)
+}
+
+fn fmt_fixed_exact(v: f64, decimals: usize) -> String {
     let mut s = format!("{v:.decimals$}");
     if s.contains('.') {
         while s.ends_with('0') {

@@ -401,3 +401,33 @@ fn paper_estimate() {
         );
     }
 }
+
+/// The integer path gives `format!`'s bytes: random values at every scale, values on and
+/// next to the ties of each decimal count, negatives and values rounding to zero.
+#[test]
+fn fmt_fixed_integer_path_matches_format() {
+    use rand::Rng;
+    let mut rng = Pcg64::seed_from_u64(14);
+    let mut values: Vec<f64> = Vec::new();
+    for _ in 0..200_000 {
+        let scale = 10f64.powi(rng.gen_range(-7..9));
+        values.push(rng.gen_range(-1.0..1.0) * scale);
+    }
+    for k in 0..20_000i64 {
+        for d in 0..7 {
+            // Halves at d decimals (ties, as binary floats near them) and their neighbours.
+            let tie = (k as f64 + 0.5) / 10f64.powi(d);
+            values.extend([tie, -tie, tie.next_up(), tie.next_down()]);
+        }
+    }
+    values.extend([0.0, -0.0, 1e-12, -1e-12, 0.00005, -0.00005, 99999.99995]);
+    for &v in &values {
+        for d in 0..=6 {
+            assert_eq!(
+                fmt_fixed(v, d),
+                fmt_fixed_exact(v, d),
+                "fmt_fixed({v:e}, {d})"
+            );
+        }
+    }
+}

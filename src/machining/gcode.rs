@@ -235,8 +235,9 @@ fn fmt_fixed_integer(v: f64, decimals: usize) -> Option<String> {
         return None;
     }
     let x = v * 10f64.powi(decimals as i32);
-    // |x| < 1e12: the product's error is below 2e-4, well inside the 1e-3 margin.
-    if !(x.abs() < 1e12) {
+    // |x| < 1e12: the product's error is below 2e-4, well inside the 1e-3 margin (a NaN
+    // or an infinity fails this test too).
+    if !x.is_finite() || x.abs() >= 1e12 {
         return None;
     }
     let rounded = x.round();

@@ -299,6 +299,21 @@ fn bench_dropcutter(project: &Project, d: &Design, quick: bool) -> Res<()> {
         positions as f64 / best / 1e6,
         rayon::current_num_threads()
     );
+    // The large tile's facet size (issue 14): 0.254 mm facets under a 9.2 mm dome, where
+    // the spiral's tool reaches over ~26 facets each way; a strip of it, with the same
+    // tool and steps, so the stage's cost per position is that of a 300×300 tile.
+    let rows = if quick { 12 } else { 40 };
+    let field = crate::machining::bench::large_tile_field(300, 300, rows, 9.2);
+    let t = Instant::now();
+    let tp = no_progress(|p| crate::machining::drop_cutter(&field, &tool, &params, p))?;
+    let secs = t.elapsed().as_secs_f64();
+    println!(
+        "[dropcutter] 300×{rows} facets of 0.254 mm under a 9.2 mm dome (a 300×300 tile's strip), same tool and steps: {} positions in {:.3} s = {:.2} M positions/s; a whole 300×300 tile at this rate: {:.0} s",
+        tp.positions,
+        secs,
+        tp.positions as f64 / secs / 1e6,
+        secs * 300.0 / rows as f64
+    );
     Ok(())
 }
 

@@ -65,58 +65,88 @@ impl Dropper {
         };
         let zmin = za.min(zb);
         let c = &self.cutter;
-        // Beyond this distance the profile alone lifts any facet below the chord's low end.
-        let rs = c.radius_for_depth(self.top - zmin) + 1e-9;
+        // Beyond this distance the profile alone lifts any facet below the chord's low end:
+        // first from the tile's top, then from the highest corner near the step.
         let s = self.s;
-        let (x_lo, x_hi, y_lo, y_hi) = match line.axis {
-            Axis::X => (lo - rs, hi + rs, line.across - rs, line.across + rs),
-            Axis::Y => (line.across - rs, line.across + rs, lo - rs, hi + rs),
+        let margin = super::dropcutter::BLOCK_MARGIN_MM;
+        let window = |depth: f64| {
+            let rs = c.radius_for_depth(depth) + margin;
+            match line.axis {
+                Axis::X => (lo - rs, hi + rs, line.across - rs, line.across + rs),
+                Axis::Y => (line.across - rs, line.across + rs, lo - rs, hi + rs),
+            }
         };
+        let cells = |v: f64| (v / s).floor() as i64;
+        let (x_lo, x_hi, y_lo, y_hi) = window(self.top - zmin);
+        let near_top = self.window_top(cells(x_lo), cells(x_hi), cells(y_lo), cells(y_hi));
+        let (x_lo, x_hi, y_lo, y_hi) = window(near_top - zmin);
         let mut best = (f64::NEG_INFINITY, a);
-        for iy in (y_lo / s).floor() as i64..=(y_hi / s).floor() as i64 {
-            for ix in (x_lo / s).floor() as i64..=(x_hi / s).floor() as i64 {
-                let (fd, ox, oy) = self.cell(ix, iy);
-                // The square in world coordinates, as (along, across) intervals.
-                let (wx0, wy0) = (fd.x0 + ox, fd.y0 + oy);
-                let (al0, ac0) = match line.axis {
-                    Axis::X => (wx0, wy0),
-                    Axis::Y => (wy0, wx0),
-                };
-                let (al1, ac1) = (al0 + s, ac0 + s);
-                let gap_along = (al0 - hi).max(lo - al1).max(0.0);
-                let gap_across = (ac0 - line.across).max(line.across - ac1).max(0.0);
-                let gap = gap_along.hypot(gap_across);
-                if gap > c.reach || fd.hmax - c.f(gap) <= zmin {
-                    continue;
-                }
-                // Touched in its interior at both ends: linear in between, never above a
-                // chord whose ends are at or above it.
-                let interior = |t: f64| {
-                    let (x, y) = line.xy(t);
-                    let (sx, sy) = (x - ox + fd.offx, y - oy + fd.offy);
-                    sx >= fd.x0 && sx <= fd.x0 + s && sy >= fd.y0 && sy <= fd.y0 + s
-                };
-                if interior(lo) && interior(hi) {
-                    continue;
-                }
-                // Where the facet is within reach at all.
-                let w = (c.reach * c.reach - gap_across * gap_across)
-                    .max(0.0)
-                    .sqrt();
-                let (t0, t1) = (lo.max(al0 - w), hi.min(al1 + w));
-                if t0 > t1 {
-                    continue;
-                }
-                let rise = |t: f64| {
-                    let (x, y) = line.xy(t);
-                    self.touch(fd, x - ox, y - oy, f64::NEG_INFINITY) - chord(t)
-                };
-                let found = golden_max(rise, t0, t1, INSERT_MM);
-                if found.0 > best.0 {
-                    best = found;
+        // Distance from the step (the segment lo..hi on the line) to a world rectangle.
+        let gap_to = |x0: f64, x1: f64, y0: f64, y1: f64| {
+            let ((al0, al1), (ac0, ac1)) = match line.axis {
+                Axis::X => ((x0, x1), (y0, y1)),
+                Axis::Y => ((y0, y1), (x0, x1)),
+            };
+            let gap_along = (al0 - hi).max(lo - al1).max(0.0);
+            let gap_across = (ac0 - line.across).max(line.across - ac1).max(0.0);
+            // √(a² + b²), not `hypot`: only a bound (culls at rounding ties lose only
+            // rises ≤ 0), and libm's hypot was a third of the stage's time (perf).
+            (
+                (gap_along * gap_along + gap_across * gap_across).sqrt(),
+                gap_across,
+            )
+        };
+        self.runs(cells(x_lo), cells(x_hi), cells(y_lo), cells(y_hi), |run| {
+            let (x0, x1, y0, y1) = run.rect(s);
+            let (gap, _) = gap_to(x0, x1, y0, y1);
+            // A block too low to reach the chord's low end is skipped whole: the same bound
+            // as per facet below, with the block's nearest point and highest corner, less
+            // the rounding margin of `drop_at`.
+            let gap = (gap - super::dropcutter::BLOCK_MARGIN_MM).max(0.0);
+            if gap > c.reach || run.max - c.f(gap) <= zmin {
+                return;
+            }
+            for iy in run.iy0..=run.iy1 {
+                for ix in run.ix0..=run.ix1 {
+                    let (fd, ox, oy) = self.cell(ix, iy);
+                    let (wx0, wy0) = (fd.x0 + ox, fd.y0 + oy);
+                    let (gap, gap_across) = gap_to(wx0, wx0 + s, wy0, wy0 + s);
+                    if gap > c.reach || fd.hmax - c.f(gap) <= zmin {
+                        continue;
+                    }
+                    // Touched in its interior at both ends: linear in between, never above
+                    // a chord whose ends are at or above it.
+                    let interior = |t: f64| {
+                        let (x, y) = line.xy(t);
+                        let (sx, sy) = (x - ox + fd.offx, y - oy + fd.offy);
+                        sx >= fd.x0 && sx <= fd.x0 + s && sy >= fd.y0 && sy <= fd.y0 + s
+                    };
+                    if interior(lo) && interior(hi) {
+                        continue;
+                    }
+                    // Where the facet is within reach at all.
+                    let al0 = match line.axis {
+                        Axis::X => wx0,
+                        Axis::Y => wy0,
+                    };
+                    let w = (c.reach * c.reach - gap_across * gap_across)
+                        .max(0.0)
+                        .sqrt();
+                    let (t0, t1) = (lo.max(al0 - w), hi.min(al0 + s + w));
+                    if t0 > t1 {
+                        continue;
+                    }
+                    let rise = |t: f64| {
+                        let (x, y) = line.xy(t);
+                        self.touch(fd, x - ox, y - oy, f64::NEG_INFINITY) - chord(t)
+                    };
+                    let found = golden_max(rise, t0, t1, INSERT_MM);
+                    if found.0 > best.0 {
+                        best = found;
+                    }
                 }
             }
-        }
+        });
         best
     }
 

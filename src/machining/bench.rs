@@ -53,6 +53,40 @@ pub fn bench_field(seed: u64, w: usize, h: usize, facet_mm: f64, max_slope: f64)
     }
 }
 
+/// `bench_field` of 0.254 mm facets (the 300×300 tile of issue 14) under a periodic dome of
+/// the given depth, slopes included: what the large spiral's relief came to (9.3 mm), so
+/// that the tool's reach spans many facets as it does there.
+pub fn large_tile_field(seed: u64, w: usize, h: usize, dome_depth_mm: f64) -> FacetField {
+    use std::f64::consts::TAU;
+    let s = 0.254;
+    let mut field = bench_field(seed, w, h, s, 0.45);
+    // Periods of the tile in x and y, so the field stays periodic.
+    let (kx, ky) = (TAU / (w as f64 * s), TAU / (h as f64 * s));
+    let amp = dome_depth_mm / 4.0;
+    for i in 0..field.z_mm.len() {
+        let x = ((i % w) as f64 + 0.5) * s;
+        let y = ((i / w) as f64 + 0.5) * s;
+        field.z_mm[i] += amp * ((kx * x).cos() + (ky * y).cos());
+        field.p[i] -= amp * kx * (kx * x).sin();
+        field.q[i] -= amp * ky * (ky * y).sin();
+    }
+    let lo = field.z_mm.iter().cloned().fold(f64::INFINITY, f64::min);
+    field.z_mm.iter_mut().for_each(|v| *v -= lo);
+    field
+}
+
+/// The spiral example's bit: a 38° cone, 0.1 mm tip flat, 7.9 mm shank (a Dremel 125).
+pub fn spiral_tool() -> Tool {
+    Tool {
+        shape: ToolShape::Cone {
+            included_angle_deg: 38.0,
+            tip_diameter_mm: 0.1,
+        },
+        flute_length_mm: 11.0,
+        max_radius_mm: 3.95,
+    }
+}
+
 /// The paper's bit: a 38° cone; 0.1 mm tip flat (the brief's benchmark), 3.175 mm shank.
 pub fn paper_tool() -> Tool {
     Tool {

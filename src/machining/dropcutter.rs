@@ -19,6 +19,9 @@ use super::cutter::Cutter;
 use super::MachiningError;
 use crate::types::{FacetField, Tool};
 
+mod blocks;
+pub(super) use blocks::MARGIN_MM as BLOCK_MARGIN_MM;
+
 /// Per-facet data precomputed once: the plane, its bounds and the tool's best offset.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct FacetData {
@@ -39,6 +42,8 @@ pub(super) struct FacetData {
 /// Drop-cutter engine for one field and one tool (precomputed, shareable across threads).
 pub(crate) struct Dropper {
     facets: Vec<FacetData>,
+    blocks: blocks::BlockMax,
+    coarse: blocks::BlockMax,
     w: usize,
     h: usize,
     pub(super) s: f64,
@@ -76,8 +81,10 @@ impl Dropper {
                     f_off: cutter.f(d),
                 }
             })
-            .collect();
+            .collect::<Vec<_>>();
         Ok(Dropper {
+            blocks: blocks::BlockMax::new(&facets, field.w, field.h, blocks::BLOCK),
+            coarse: blocks::BlockMax::new(&facets, field.w, field.h, blocks::COARSE),
             facets,
             w: field.w,
             h: field.h,
@@ -173,25 +180,79 @@ impl Dropper {
         (fd, (ix - jx) as f64 * self.s, (iy - jy) as f64 * self.s)
     }
 
-    /// Lowest tip z (design frame) at tool axis (cx, cy).
+    /// Lowest tip z (design frame) at tool axis (cx, cy): the highest touch of any facet
+    /// in the search window, skipping blocks too low to beat the candidate (`blocks`).
     #[inline]
     pub fn drop_at(&self, cx: f64, cy: f64) -> f64 {
         let mut best = self.design_height(cx, cy);
-        let rs = self.cutter.radius_for_depth(self.top - best) + 1e-9;
+        let (ix0, ix1, iy0, iy1) = self.window(cx, cy, best);
         let s = self.s;
-        let ix0 = ((cx - rs) / s).floor() as i64;
-        let ix1 = ((cx + rs) / s).floor() as i64;
-        let iy0 = ((cy - rs) / s).floor() as i64;
-        let iy1 = ((cy + rs) / s).floor() as i64;
+        let reach = self.cutter.reach;
+        // The window narrowed to what the highest facet corner near the tool allows (the
+        // coarse blocks' maximum over the first window, not the tile's top).
+        let near_top = self.window_top(ix0, ix1, iy0, iy1);
+        let (ix0, ix1, iy0, iy1) = self.window_below(cx, cy, near_top - best);
+        self.runs(ix0, ix1, iy0, iy1, |run| {
+            let (x0, x1, y0, y1) = run.rect(s);
+            let ddx = (x0 - cx).max(cx - x1).max(0.0);
+            let ddy = (y0 - cy).max(cy - y1).max(0.0);
+            // Less a margin: the facet test works in the facet's own tile copy, whose
+            // rounding differs from these world coordinates where a corner sits exactly
+            // on the reach (a flat tool's rim on a wall top, where vertices get inserted).
+            let d = ((ddx * ddx + ddy * ddy).sqrt() - blocks::MARGIN_MM).max(0.0);
+            if d > reach || run.max - self.cutter.f(d) <= best {
+                return;
+            }
+            for iy in run.iy0..=run.iy1 {
+                let jy = iy.rem_euclid(self.h as i64);
+                let ly = cy - (iy - jy) as f64 * s;
+                let row = jy as usize * self.w;
+                for ix in run.ix0..=run.ix1 {
+                    let jx = ix.rem_euclid(self.w as i64);
+                    let lx = cx - (ix - jx) as f64 * s;
+                    let t = self.touch(&self.facets[row + jx as usize], lx, ly, best);
+                    if t > best {
+                        best = t;
+                    }
+                }
+            }
+        });
+        best
+    }
+
+    /// The cells (unwrapped, inclusive) that can hold a facet touching the tool at axis
+    /// (cx, cy) above `best`: beyond `radius_for_depth(top − best)` the profile alone lifts
+    /// every facet below the candidate.
+    #[inline]
+    fn window(&self, cx: f64, cy: f64, best: f64) -> (i64, i64, i64, i64) {
+        self.window_below(cx, cy, self.top - best)
+    }
+
+    /// The cells within the radius at which the profile rises by `depth` (plus the
+    /// rounding margin): every facet no higher than `depth` above the candidate and
+    /// farther away is lifted below it.
+    #[inline]
+    fn window_below(&self, cx: f64, cy: f64, depth: f64) -> (i64, i64, i64, i64) {
+        let rs = self.cutter.radius_for_depth(depth) + blocks::MARGIN_MM;
+        let s = self.s;
+        (
+            ((cx - rs) / s).floor() as i64,
+            ((cx + rs) / s).floor() as i64,
+            ((cy - rs) / s).floor() as i64,
+            ((cy + rs) / s).floor() as i64,
+        )
+    }
+
+    /// [`Dropper::drop_at`] visiting every facet of the window: the reference the block
+    /// search is tested against.
+    #[cfg(test)]
+    pub(crate) fn drop_at_exhaustive(&self, cx: f64, cy: f64) -> f64 {
+        let mut best = self.design_height(cx, cy);
+        let (ix0, ix1, iy0, iy1) = self.window(cx, cy, best);
         for iy in iy0..=iy1 {
-            let jy = iy.rem_euclid(self.h as i64);
-            let ly = cy - (iy - jy) as f64 * s;
-            let row = jy as usize * self.w;
             for ix in ix0..=ix1 {
-                let jx = ix.rem_euclid(self.w as i64);
-                let lx = cx - (ix - jx) as f64 * s;
-                let fd = &self.facets[row + jx as usize];
-                let t = self.touch(fd, lx, ly, best);
+                let (fd, ox, oy) = self.cell(ix, iy);
+                let t = self.touch(fd, cx - ox, cy - oy, best);
                 if t > best {
                     best = t;
                 }

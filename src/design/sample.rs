@@ -228,7 +228,7 @@ fn lloyd(mfd: &SlopeGrid, n: usize, iterations: u32, rng: &mut Pcg64) -> Vec<[f6
 }
 
 /// Index of (x, y) along a Hilbert curve filling a 2^order square.
-fn hilbert_d(order: u32, mut x: u64, mut y: u64) -> u64 {
+pub(crate) fn hilbert_d(order: u32, mut x: u64, mut y: u64) -> u64 {
     let side = 1u64 << order;
     let mut d = 0u64;
     let mut s = side / 2;

@@ -15,6 +15,7 @@
 //! about 1.5× higher E and twice the valleys.
 
 mod best;
+mod blocks;
 mod domes;
 mod energy;
 pub mod tool_energy;
@@ -175,6 +176,7 @@ struct Run {
 /// Simulated annealing (`restarts` runs from the ordered start, each with its own seeded
 /// proposal stream; lowest E wins), then (optionally) greedy polish of the best.
 /// Deterministic from `seed`. The samples should number w·h (see [`random_arrangement`]).
+/// Tiles of two or more 30×30 blocks are arranged block by block (`blocks`, issue 14).
 pub fn anneal(
     samples: &Samples,
     w: usize,
@@ -184,6 +186,9 @@ pub fn anneal(
     seed: u64,
     progress: &Progress,
 ) -> Result<Annealed, Cancelled> {
+    if let Some(k) = blocks::plan(w, h, schedule.domes) {
+        return blocks::anneal_blocks(samples, (w, h), k, weights, schedule, seed, progress);
+    }
     let n = w * h;
     let restarts = schedule.restarts.max(1);
     let base = random_arrangement(samples, w, h, seed);

@@ -340,7 +340,8 @@ impl Stage for ArrangeStage {
     const NAME: &'static str = "arrange";
     // 2: row/column moves fall as 30/side on grids wider than 30 facets (issue 14).
     // 3: the tool term, domes for max_depth (issue 12); 4: tool weight 0.3 by default.
-    const VERSION: u32 = 4;
+    // 5: tiles of two or more 30×30 blocks are arranged block by block (issue 14).
+    const VERSION: u32 = 5;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;

@@ -1,0 +1,305 @@
+//! Large tiles as blocks of about 30×30 facets (issue 14).
+//!
+//! The annealing was tuned on the 30×30 spiral, and its per-facet quality does not carry
+//! over to larger grids: measured with `scaling_quality` on the spiral at 100×100, the full
+//! 7,000 sweeps took 102 s for A_v 0.0529 and 0.158 valleys per edge, against 0.0412 and
+//! 0.122 at 30×30 (fewer sweeps lower A_v a little but raise the valleys to 0.21). The
+//! weights of eq. 4 scale differently with the grid (C and V by (w·h)², I by (w+h)⁴), and
+//! one large dome is deep and slow to repair.
+//!
+//! So a large tile is cut into blocks of about [`BLOCK_SIDE`] facets a side. Every block gets
+//! an even share of the slopes, spread over slope space like a sampling of its own (so its
+//! rows and columns can close by themselves, and the tile's line sums, sums of the
+//! blocks', close with them), and is arranged as its own cyclic tile by the 30×30 schedule
+//! with a tenth of the sweeps (at 30×30, 500–2,000 sweeps reach the A_v and valleys of
+//! 7,000 within the seeds' spread). The blocks are independent, so they run in parallel,
+//! each from its own seed, and are collected in block order: the result is the same for
+//! any number of threads. The seams between blocks are left as they are: a block's seam
+//! is like its own wrap-around edge (p falls along its rows, q along its columns). A greedy
+//! pass over the seams with the whole tile's ΔE was tried: it lowered E (mostly I) but
+//! raised A_v from 0.0377 to 0.0400 and the valleys per edge from 0.139 to 0.162 at 300×300.
+//!
+//! Measured on the spiral with `scaling_quality` (default schedule, nice'd, machine loaded):
+//! 100×100 in 25 s, A_v 0.0392, 0.138 valleys per edge; 210×210 in 59 s, 0.0378, 0.146;
+//! 300×300 in 117 s, A_v 0.0377, 0.139 valleys per edge (the shipped 30×30 spiral: 0.0421,
+//! 0.149). Dealing each block its p band with q at random instead gave 0.275 valleys per
+//! edge at 300×300: a rougher sampling of the slopes anneals to more valleys.
+
+use super::energy::{energies, Weights};
+use super::{anneal, random_arrangement, Annealed, Schedule};
+use crate::design::sample::hilbert_d;
+use crate::types::{Cancelled, Progress, Samples, SlopeField, TracePoint};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// The block side the default schedule was tuned on (the 30×30 spiral).
+pub(super) const BLOCK_SIDE: usize = 30;
+/// Sweeps per block = the schedule's sweeps / this (700 by default).
+const BLOCK_SWEEP_DIVISOR: u32 = 10;
+
+/// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
+/// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the
+/// shipped examples) keeps the whole-tile annealing unchanged. `domes` (for `max_depth`)
+/// asks for at least that many blocks per side, each block being one dome.
+pub(super) fn plan(w: usize, h: usize, domes: u32) -> Option<(usize, usize)> {
+    let (kx, ky) = (w / BLOCK_SIDE, h / BLOCK_SIDE);
+    if kx * ky < 2 {
+        return None;
+    }
+    let d = domes.max(1) as usize;
+    Some((kx.max(d).min(w), ky.max(d).min(h)))
+}
+
+/// `[start, end)` of part `k` of `n` cut into `parts` near-equal pieces.
+fn part(n: usize, parts: usize, k: usize) -> (usize, usize) {
+    (k * n / parts, (k + 1) * n / parts)
+}
+
+/// Order of the Hilbert curve the samples are ranked along (2^16 cells a side).
+const HILBERT_ORDER: u32 = 16;
+
+/// Deal the sample identities (indices into `base`) to blocks of the given capacities so
+/// that every block's share is spread over slope space like a sampling of its own: the
+/// samples ranked along a Hilbert curve over their bounding box, cut into runs of one
+/// sample per block (each run a small cluster in slope space), each run to the blocks
+/// furthest below their share, who gets which sample of a run rotating from run to run.
+/// (A share dealt by p alone, with q at random within each p band, is a rougher sampling
+/// and anneals to more valleys.)
+fn deal(base: &SlopeField, cap: &[usize]) -> Vec<Vec<u32>> {
+    let nb = cap.len();
+    let n = base.p.len();
+    let bounds = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (lo, (hi - lo).max(1e-300))
+    };
+    let ((p0, pw), (q0, qw)) = (bounds(&base.p), bounds(&base.q));
+    let cells = ((1u64 << HILBERT_ORDER) - 1) as f64;
+    let key = |i: usize| {
+        let x = ((base.p[i] - p0) / pw * cells).round() as u64;
+        let y = ((base.q[i] - q0) / qw * cells).round() as u64;
+        hilbert_d(HILBERT_ORDER, x, y)
+    };
+    let mut ids: Vec<(u64, u32)> = (0..n).map(|i| (key(i), i as u32)).collect();
+    ids.sort_unstable();
+    let mut dealt: Vec<Vec<u32>> = cap.iter().map(|&c| Vec::with_capacity(c)).collect();
+    for (g, run) in ids.chunks(nb).enumerate() {
+        // Which blocks take this run: each pick the block furthest below its share.
+        let mut takers: Vec<usize> = Vec::with_capacity(run.len());
+        let mut taken = vec![0usize; nb];
+        for _ in 0..run.len() {
+            let mut best = (f64::NEG_INFINITY, 0);
+            for (b, d) in dealt.iter().enumerate() {
+                let held = d.len() + taken[b];
+                if held >= cap[b] {
+                    continue;
+                }
+                let gap = 1.0 - held as f64 / cap[b] as f64;
+                if gap > best.0 {
+                    best = (gap, b);
+                }
+            }
+            taken[best.1] += 1;
+            takers.push(best.1);
+        }
+        takers.sort_unstable();
+        let len = takers.len();
+        for (j, &(_, id)) in run.iter().enumerate() {
+            dealt[takers[(j + g) % len]].push(id);
+        }
+    }
+    dealt
+}
+
+/// Anneal a large tile as `kx`×`ky` independent blocks (module doc).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn anneal_blocks(
+    samples: &Samples,
+    (w, h): (usize, usize),
+    (kx, ky): (usize, usize),
+    weights: &Weights,
+    schedule: &Schedule,
+    seed: u64,
+    progress: &Progress,
+) -> Result<Annealed, Cancelled> {
+    let base = random_arrangement(samples, w, h, seed);
+    let rects: Vec<[usize; 4]> = (0..kx * ky)
+        .map(|b| {
+            let (x0, x1) = part(w, kx, b % kx);
+            let (y0, y1) = part(h, ky, b / kx);
+            [x0, x1, y0, y1]
+        })
+        .collect();
+    let cap: Vec<usize> = rects
+        .iter()
+        .map(|r| (r[1] - r[0]) * (r[3] - r[2]))
+        .collect();
+    let shares = deal(&base, &cap);
+    let block_schedule = Schedule {
+        sweeps: (schedule.sweeps / BLOCK_SWEEP_DIVISOR).max(1),
+        domes: 1,
+        ..*schedule
+    };
+    let done = AtomicU64::new(0);
+    let nb = rects.len() as f64;
+    let quiet = |_f: f64| {};
+    let cancel: &AtomicBool = progress.cancel;
+    let blocks: Vec<Result<Annealed, Cancelled>> = rects
+        .par_iter()
+        .zip(&shares)
+        .enumerate()
+        .map(|(b, (r, ids))| {
+            let s = Samples {
+                slopes: ids
+                    .iter()
+                    .map(|&i| [base.p[i as usize], base.q[i as usize]])
+                    .collect(),
+            };
+            let bseed = seed ^ 0xB10C_u64.wrapping_mul(0x9E37_79B9_7F4A_7C15 ^ (b as u64 + 1));
+            let p = Progress {
+                cancel,
+                report: &quiet,
+            };
+            let a = anneal(
+                &s,
+                r[1] - r[0],
+                r[3] - r[2],
+                weights,
+                &block_schedule,
+                bseed,
+                &p,
+            )?;
+            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+            (progress.report)(0.95 * k as f64 / nb);
+            Ok(a)
+        })
+        .collect();
+    let blocks: Vec<Annealed> = blocks.into_iter().collect::<Result<_, _>>()?;
+    let mut field = SlopeField {
+        w,
+        h,
+        p: vec![0.0; w * h],
+        q: vec![0.0; w * h],
+    };
+    for (r, a) in rects.iter().zip(&blocks) {
+        let bw = r[1] - r[0];
+        for y in 0..r[3] - r[2] {
+            for x in 0..bw {
+                let (from, to) = (y * bw + x, (r[2] + y) * w + r[0] + x);
+                field.p[to] = a.field.p[from];
+                field.q[to] = a.field.q[from];
+            }
+        }
+    }
+    (progress.report)(1.0);
+    Ok(Annealed {
+        energies: energies(&field, weights),
+        field,
+        trace: mean_trace(&blocks),
+        proposals: blocks.iter().map(|a| a.proposals).sum(),
+        accepted: blocks.iter().map(|a| a.accepted).sum(),
+        max_rel_drift: blocks.iter().map(|a| a.max_rel_drift).fold(0.0, f64::max),
+    })
+}
+
+/// The blocks' energy traces as one: proposals summed over the blocks, energy their mean
+/// (each block's E is on its own w·h scale, so the mean is what a block's trace would show).
+fn mean_trace(blocks: &[Annealed]) -> Vec<TracePoint> {
+    let len = blocks.iter().map(|a| a.trace.len()).min().unwrap_or(0);
+    let nb = blocks.len().max(1) as f64;
+    (0..len)
+        .map(|j| TracePoint {
+            proposals: blocks.iter().map(|a| a.trace[j].proposals).sum(),
+            temperature: blocks.iter().map(|a| a.trace[j].temperature).sum::<f64>() / nb,
+            energy: blocks.iter().map(|a| a.trace[j].energy).sum::<f64>() / nb,
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::design::arrange::tests::random_samples;
+    use crate::types::no_progress;
+
+    #[test]
+    fn only_tiles_of_two_blocks_or_more_are_cut() {
+        assert_eq!(plan(30, 30, 1), None);
+        assert_eq!(plan(59, 59, 1), None);
+        assert_eq!(plan(30, 30, 3), None);
+        assert_eq!(plan(60, 30, 1), Some((2, 1)));
+        assert_eq!(plan(300, 300, 1), Some((10, 10)));
+        assert_eq!(plan(95, 61, 4), Some((4, 4)));
+    }
+
+    /// Every block gets its capacity, every sample goes to one block, and the shares are
+    /// even in p and in q: each block's mean slope is close to the tile's (asymmetric,
+    /// off-centre samples, unequal block sizes).
+    #[test]
+    fn shares_are_even_in_p_and_q_and_spread() {
+        let (w, h) = (67, 61);
+        let mut s = random_samples(w * h, 4);
+        for x in &mut s.slopes {
+            *x = [x[0] * 1.7 + 0.2, x[1] * x[1] * 3.0 - 0.1];
+        }
+        let base = random_arrangement(&s, w, h, 9);
+        let (kx, ky) = plan(w, h, 1).unwrap();
+        let cap: Vec<usize> = (0..kx * ky)
+            .map(|b| {
+                let (x0, x1) = part(w, kx, b % kx);
+                let (y0, y1) = part(h, ky, b / kx);
+                (x1 - x0) * (y1 - y0)
+            })
+            .collect();
+        let shares = deal(&base, &cap);
+        let mut all: Vec<u32> = shares.iter().flatten().copied().collect();
+        all.sort();
+        assert_eq!(all, (0..(w * h) as u32).collect::<Vec<_>>());
+        let mean = |ids: &[u32], v: &[f64]| {
+            ids.iter().map(|&i| v[i as usize]).sum::<f64>() / ids.len() as f64
+        };
+        let everyone: Vec<u32> = (0..(w * h) as u32).collect();
+        let (mp, mq) = (mean(&everyone, &base.p), mean(&everyone, &base.q));
+        for (ids, &c) in shares.iter().zip(&cap) {
+            assert_eq!(ids.len(), c);
+            assert!((mean(ids, &base.p) - mp).abs() < 0.01, "p");
+            assert!((mean(ids, &base.q) - mq).abs() < 0.01, "q");
+        }
+    }
+
+    /// A cut tile is a permutation of the samples, deterministic, far below a random
+    /// arrangement in E, and each block keeps the order of its dome start (far fewer
+    /// valleys than a random arrangement).
+    #[test]
+    fn blocks_arrange_a_large_tile() {
+        let (w, h) = (64, 61);
+        let s = random_samples(w * h, 12);
+        let wts = Weights::default();
+        let sc = Schedule {
+            sweeps: 300,
+            ..Schedule::default()
+        };
+        let run = || no_progress(|p| anneal(&s, w, h, &wts, &sc, 3, p)).unwrap();
+        let a = run();
+        // The same on one thread as on the pool (blocks collected in block order).
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(run);
+        assert_eq!(a, one);
+        let mut got: Vec<[f64; 2]> = (0..w * h).map(|i| [a.field.p[i], a.field.q[i]]).collect();
+        let mut want = s.slopes.clone();
+        got.sort_by(|x, y| x[0].total_cmp(&y[0]).then(x[1].total_cmp(&y[1])));
+        want.sort_by(|x, y| x[0].total_cmp(&y[0]).then(x[1].total_cmp(&y[1])));
+        assert_eq!(got, want);
+        let r = energies(&random_arrangement(&s, w, h, 3), &wts);
+        assert!(a.energies.e < 0.2 * r.e, "{} vs {}", a.energies.e, r.e);
+        assert!(
+            a.energies.v_count * 2 < r.v_count,
+            "{} vs {}",
+            a.energies.v_count,
+            r.v_count
+        );
+    }
+}

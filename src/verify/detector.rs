@@ -222,20 +222,35 @@ pub(crate) struct Detectors {
     pub wall_px: usize,
 }
 
-/// One exiting ray's detector hits (u32::MAX = missed the wall).
+/// One exiting ray's detector hits, packed small: the tracer keeps one per exiting ray
+/// until its wave is merged. `exit` is the grid cell, or [`Event::RIM`] | the rim bin, whose
+/// angle-plane point is kept beside the events (rim exits are rare). `wall` = u32::MAX:
+/// missed the wall.
+#[derive(Clone, Copy, Debug)]
 pub(crate) struct Event {
-    pub exit: ExitBin,
+    pub exit: u32,
     pub wall: u32,
-    pub spec: u32,
-    pub retro: u32,
+    pub spec: u16,
+    pub retro: u16,
     pub energy: f64,
 }
 
+impl Event {
+    /// Flag bit of `exit` for a rim bin (grid cells are < 2³⁰: `SlopeGrid::n` ≤ 2¹⁵).
+    pub const RIM: u32 = 1 << 31;
+
+    pub fn is_rim(&self) -> bool {
+        self.exit & Event::RIM != 0
+    }
+}
+
 impl Detectors {
-    pub fn detect(&self, d: DVec3, energy: f64) -> Event {
+    /// The event of a ray leaving along `d`, and for a rim exit its angle-plane point.
+    pub fn detect(&self, d: DVec3, energy: f64) -> (Event, Option<[f64; 2]>) {
         let mut wall = u32::MAX;
         if d.z > 0.0 {
-            let (x, y) = (self.wall_d * d.x / d.z, self.wall_d * d.y / d.z);
+            let k = self.wall_d / d.z;
+            let (x, y) = (k * d.x, k * d.y);
             let px = self.wall_px as f64;
             let col = (x + self.wall_hw) / (2.0 * self.wall_hw) * px;
             let row = (self.wall_hw - y) / (2.0 * self.wall_hw) * px;
@@ -243,13 +258,25 @@ impl Detectors {
                 wall = (row as usize * self.wall_px + col as usize) as u32;
             }
         }
-        Event {
-            exit: self.template.bin_of(d),
+        let spec = angle_bin(d, self.specular) as u16;
+        // Under vertical light the two directions coincide: one acos, not two.
+        let retro = if self.light == self.specular {
+            spec
+        } else {
+            angle_bin(d, self.light) as u16
+        };
+        let (exit, rim_at) = match self.template.bin_of(d) {
+            ExitBin::Cell(c) => (c as u32, None),
+            ExitBin::Rim(b, x) => (Event::RIM | b as u32, Some(x)),
+        };
+        let e = Event {
+            exit,
             wall,
-            spec: angle_bin(d, self.specular) as u32,
-            retro: angle_bin(d, self.light) as u32,
+            spec,
+            retro,
             energy,
-        }
+        };
+        (e, rim_at)
     }
 }
 
@@ -274,10 +301,16 @@ impl Tally {
         }
     }
 
-    pub fn add(&mut self, e: &Event, odd: bool) {
-        self.exit.add(e.exit, e.energy);
+    /// Add one event; `rim_at` is its angle-plane point when it is a rim exit.
+    pub fn add(&mut self, e: &Event, rim_at: [f64; 2], odd: bool) {
+        let bin = if e.is_rim() {
+            ExitBin::Rim((e.exit & !Event::RIM) as usize, rim_at)
+        } else {
+            ExitBin::Cell(e.exit as usize)
+        };
+        self.exit.add(bin, e.energy);
         if odd {
-            self.odd.add(e.exit, e.energy);
+            self.odd.add(bin, e.energy);
         }
         if e.wall != u32::MAX {
             self.wall[e.wall as usize] += e.energy;

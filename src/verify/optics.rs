@@ -24,6 +24,7 @@
 use glam::DVec3;
 use num_complex::Complex64;
 use rand::Rng;
+use rand_distr::StandardNormal;
 use rand_pcg::Pcg64;
 
 /// Unpolarised Fresnel reflectance of a conductor with complex IOR η = n + ik, from air,
@@ -42,6 +43,42 @@ pub fn conductor_fresnel(cos_i: f64, ior: [f64; 2]) -> f64 {
     0.5 * (rs + rp)
 }
 
+/// [`conductor_fresnel`] for one material, with η² computed once and the complex square
+/// root taken in closed form (√z = (√((|z| + a)/2), sign(b)·√((|z| − a)/2)) for z = a + ib)
+/// instead of through polar coordinates: the tracer evaluates it at every bounce.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Conductor {
+    eta2: Complex64,
+}
+
+impl Conductor {
+    pub fn new(ior: [f64; 2]) -> Conductor {
+        Conductor {
+            eta2: Complex64::new(ior[0], ior[1]).powi(2),
+        }
+    }
+
+    /// F(cos_i), unpolarised: the same formula as [`conductor_fresnel`], |r|² taken as
+    /// |numerator|² / |denominator|².
+    pub fn reflectance(&self, cos_i: f64) -> f64 {
+        let c = cos_i.clamp(0.0, 1.0);
+        let z = self.eta2 - (1.0 - c * c);
+        // |z| is near |η|² (≈ 50 for aluminium): no overflow to guard against, so no hypot.
+        let r = (z.re * z.re + z.im * z.im).sqrt();
+        let t = Complex64::new(
+            (0.5 * (r + z.re)).max(0.0).sqrt(),
+            (0.5 * (r - z.re)).max(0.0).sqrt().copysign(z.im),
+        );
+        let rs = ((c - t).norm_sqr()) / (c + t).norm_sqr();
+        let e2c = self.eta2 * c;
+        let rp = (e2c - t).norm_sqr() / (e2c + t).norm_sqr();
+        if !(rs.is_finite() && rp.is_finite()) {
+            return 1.0; // grazing incidence on a perfect conductor
+        }
+        0.5 * (rs + rp)
+    }
+}
+
 /// Orthonormal tangent frame of a unit vector (Duff et al. 2017, branchless ONB).
 pub(crate) fn frame(n: DVec3) -> (DVec3, DVec3) {
     let s = 1f64.copysign(n.z);
@@ -57,6 +94,7 @@ pub(crate) fn frame(n: DVec3) -> (DVec3, DVec3) {
 /// seen from a surface of normal n through micro-normal m: 0 when ω is behind n or m,
 /// else the rational fit of Walter et al. 2007 (eq. 27; the one Mitsuba 3 uses),
 /// a = 1/(α·tan θ), G₁ = (3.535a + 2.181a²)/(1 + 2.276a + 2.577a²) for a < 1.6, else 1.
+#[cfg(test)]
 pub(crate) fn smith_g1(alpha: f64, w: DVec3, n: DVec3, m: DVec3) -> f64 {
     let c = w.dot(n);
     if c <= 0.0 || w.dot(m) <= 0.0 {
@@ -85,12 +123,11 @@ pub(crate) struct Scatter {
     pub weight: f64,
 }
 
+/// Two independent standard normals. Ziggurat (rand_distr's `StandardNormal`): one
+/// uniform draw per normal, no log or trigonometry in the common case (the tracer draws a
+/// pair at every bounce).
 fn gauss2(rng: &mut Pcg64) -> (f64, f64) {
-    let u1: f64 = rng.gen();
-    let u2: f64 = rng.gen();
-    let r = (-2.0 * (1.0 - u1).ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-    (r * c, r * s)
+    (rng.sample(StandardNormal), rng.sample(StandardNormal))
 }
 
 /// Sample the base lobe (slope σ per axis, radians) around the geometric normal `n` for
@@ -106,8 +143,11 @@ pub(crate) fn sample_lobe(n: DVec3, wi: DVec3, sigma: f64, rng: &mut Pcg64) -> S
     }
     let (t1, t2) = frame(n);
     let (a, b) = gauss2(rng);
-    // Micro-slopes (a, b)·σ: the micro-normal is (−a, −b, 1)/‖·‖ in the frame (t1, t2, n).
-    let m = (n - sigma * (a * t1 + b * t2)).normalize();
+    // Micro-slopes (a, b)·σ: the micro-normal is (−a, −b, 1)/‖·‖ in the frame (t1, t2, n),
+    // so m·n = 1/‖·‖.
+    let v = n - sigma * (a * t1 + b * t2);
+    let mn = 1.0 / v.length();
+    let m = v * mn;
     let cm = wi.dot(m);
     let cn = wi.dot(n);
     if cm <= 0.0 || cn <= 0.0 {
@@ -117,13 +157,37 @@ pub(crate) fn sample_lobe(n: DVec3, wi: DVec3, sigma: f64, rng: &mut Pcg64) -> S
             weight: 0.0,
         };
     }
-    let wo = reflect(m);
+    // Mirror of the unit wi about the unit m: unit up to rounding.
+    let wo = 2.0 * cm * m - wi;
     let alpha = std::f64::consts::SQRT_2 * sigma;
-    let g = smith_g1(alpha, wi, n, m) * smith_g1(alpha, wo, n, m);
-    Scatter {
-        m,
-        wo,
-        weight: g * cm / (cn * m.dot(n)),
+    let (gi_num, gi_den) = smith_g1_ratio(alpha, cn);
+    let (go_num, go_den) = smith_g1_ratio(alpha, wo.dot(n));
+    // w = G₁(ω_i)·G₁(ω_o)·(ω_i·m)/((ω_i·n)·(m·n)), with one division.
+    let weight = if go_num <= 0.0 || wo.dot(m) <= 0.0 {
+        0.0
+    } else {
+        gi_num * go_num * cm / (gi_den * go_den * cn * mn)
+    };
+    Scatter { m, wo, weight }
+}
+
+/// [`smith_g1`] for cos θ = `c` (ω·n; ω·m > 0 checked by the caller) as numerator and
+/// denominator, so the lobe weight divides once: with a = u/v, u = c, v = α·sin θ,
+/// G₁ = (3.535uv + 2.181u²)/(v² + 2.276uv + 2.577u²) for u < 1.6v, else 1.
+#[inline]
+fn smith_g1_ratio(alpha: f64, c: f64) -> (f64, f64) {
+    if c <= 0.0 {
+        return (0.0, 1.0);
+    }
+    let v = alpha * (1.0 - c * c).max(0.0).sqrt();
+    let u = c;
+    if u >= 1.6 * v {
+        (1.0, 1.0)
+    } else {
+        (
+            3.535 * u * v + 2.181 * u * u,
+            v * v + 2.276 * u * v + 2.577 * u * u,
+        )
     }
 }
 
@@ -165,6 +229,38 @@ mod tests {
         let rs = ((c - n * ct) / (c + n * ct)).powi(2);
         let rp = ((n * c - ct) / (n * c + ct)).powi(2);
         assert!((conductor_fresnel(c, [n, 0.0]) - 0.5 * (rs + rp)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn precomputed_conductor_matches_the_reference_fresnel() {
+        for &(n, k) in &[(1.2, 7.0), (0.2, 3.0), (2.5, 0.5), (1.5, 0.0), (0.05, 0.01)] {
+            let fast = Conductor::new([n, k]);
+            for i in 0..=1000 {
+                let c = i as f64 / 1000.0;
+                let (a, b) = (fast.reflectance(c), conductor_fresnel(c, [n, k]));
+                assert!((a - b).abs() < 1e-12, "({n},{k}) cos {c}: {a} vs {b}");
+                assert!((a - fresnel_real(c, n, k)).abs() < 1e-12 || c == 0.0);
+            }
+            assert_eq!(fast.reflectance(-0.3), fast.reflectance(0.0));
+        }
+    }
+
+    #[test]
+    fn smith_ratio_matches_smith_g1() {
+        for &alpha in &[0.01, 0.05, 0.3, 1.0] {
+            for i in 0..=400 {
+                let th = (i as f64 / 400.0 * 90.0).to_radians();
+                let w = DVec3::new(th.sin(), 0.0, th.cos());
+                let (num, den) = smith_g1_ratio(alpha, w.z);
+                let want = smith_g1(alpha, w, DVec3::Z, DVec3::Z);
+                assert!(
+                    (num / den - want).abs() < 1e-12,
+                    "α {alpha} θ {th}: {} vs {want}",
+                    num / den
+                );
+            }
+        }
+        assert_eq!(smith_g1_ratio(0.1, -0.2).0, 0.0);
     }
 
     #[test]

@@ -17,12 +17,13 @@
 //!
 //! Determinism: rays come in blocks of `block`; block b uses its own Pcg64 seeded from
 //! (seed, b); blocks run on rayon in fixed waves and are merged in block order, so the
-//! result is byte-identical for any thread count. Odd-numbered blocks are also tallied on
+//! result is byte-identical for any thread count (one wave's merge runs while the next wave
+//! is traced, still in block order). Odd-numbered blocks are also tallied on
 //! their own ([`SimResult::odd`]): two independently seeded halves of the same run, whose
 //! difference is the Monte-Carlo noise.
 
 use super::detector::{Detectors, Event, Exitant, Rim, Tally};
-use super::optics::{conductor_fresnel, sample_lobe};
+use super::optics::{sample_lobe, Conductor};
 use super::surfaces::{trace_segment, FacetTile, RasterTile, Ray, Segment, Tile};
 use crate::types::{
     Cancelled, FacetField, HeightRaster, LightSetup, Material, Progress, SlopeGrid,
@@ -150,7 +151,7 @@ impl From<Cancelled> for SimError {
 struct Setup {
     dir_in: DVec3,
     sigma_rad: f64,
-    ior: [f64; 2],
+    conductor: Conductor,
     max_bounces: u32,
     z_start: f64,
     eps: f64,
@@ -166,6 +167,8 @@ struct BlockOut {
     truncated: f64,
     counts: Vec<u64>,
     events: Vec<Event>,
+    /// Angle-plane points of the rim events, in event order.
+    rim_at: Vec<[f64; 2]>,
 }
 
 fn splitmix(mut x: u64) -> u64 {
@@ -191,17 +194,26 @@ fn run_block<T: Tile>(tile: &T, su: &Setup, seed: u64, b: u64, count: u64) -> Bl
         truncated: 0.0,
         counts: vec![0; nb + 2],
         events: Vec::with_capacity(count as usize),
+        rim_at: Vec::new(),
     };
     let (w, h) = su.period;
     // Jittered k×k strata for the first k² rays of the block, uniform for the rest.
     let k = (count as f64).sqrt().floor() as u64;
+    // Stratum (j % k, j / k) of ray j, stepped without dividing.
+    let (mut col, mut row) = (0u64, 0u64);
     for j in 0..count {
         let (ux, uy): (f64, f64) = (rng.gen(), rng.gen());
         let (x0, y0) = if j < k * k {
-            (
-                ((j % k) as f64 + ux) / k as f64 * w,
-                ((j / k) as f64 + uy) / k as f64 * h,
-            )
+            let at = (
+                (col as f64 + ux) / k as f64 * w,
+                (row as f64 + uy) / k as f64 * h,
+            );
+            col += 1;
+            if col == k {
+                col = 0;
+                row += 1;
+            }
+            at
         } else {
             (ux * w, uy * h)
         };
@@ -219,7 +231,9 @@ fn run_block<T: Tile>(tile: &T, su: &Setup, seed: u64, b: u64, count: u64) -> Bl
                         out.multi += energy;
                     }
                     out.counts[bounces] += 1;
-                    out.events.push(su.det.detect(ray.d, energy));
+                    let (e, rim_at) = su.det.detect(ray.d, energy);
+                    out.events.push(e);
+                    out.rim_at.extend(rim_at);
                     break;
                 }
                 Segment::Lost => {
@@ -236,7 +250,7 @@ fn run_block<T: Tile>(tile: &T, su: &Setup, seed: u64, b: u64, count: u64) -> Bl
                     let hit = ray.o + t * ray.d;
                     let wi = -ray.d;
                     let sc = sample_lobe(n, wi, su.sigma_rad, &mut rng);
-                    let fr = conductor_fresnel(wi.dot(sc.m), su.ior);
+                    let fr = su.conductor.reflectance(wi.dot(sc.m));
                     out.masked += energy * (1.0 - sc.weight);
                     out.absorbed += energy * sc.weight * (1.0 - fr);
                     energy *= sc.weight * fr;
@@ -247,13 +261,23 @@ fn run_block<T: Tile>(tile: &T, su: &Setup, seed: u64, b: u64, count: u64) -> Bl
                     }
                     // Step off the surface along its geometric normal, back into the tile.
                     let o = hit + su.eps * n;
-                    let o = DVec3::new(o.x.rem_euclid(w), o.y.rem_euclid(h), o.z);
+                    let o = DVec3::new(wrap(o.x, w), wrap(o.y, h), o.z);
                     ray = Ray { o, d: sc.wo };
                 }
             }
         }
     }
     out
+}
+
+/// `x.rem_euclid(p)`, without the division when x is already in [0, p) (nearly always).
+#[inline]
+fn wrap(x: f64, p: f64) -> f64 {
+    if (0.0..p).contains(&x) {
+        x
+    } else {
+        x.rem_euclid(p)
+    }
 }
 
 fn finite(xs: &[f64]) -> bool {
@@ -337,7 +361,7 @@ fn make_setup(
     Ok(Setup {
         dir_in: -l,
         sigma_rad: sigma.to_radians(),
-        ior: material.ior,
+        conductor: Conductor::new(material.ior),
         max_bounces: params.max_bounces,
         z_start: top + 1e-6 * scale,
         eps: 1e-9 * scale,
@@ -370,11 +394,7 @@ pub fn simulate(
             let period = (f.w as f64 * s, f.h as f64 * s);
             let scale = period.0.max(period.1).max(top - bottom);
             let su = make_setup(material, params, grid_template, period, top, scale)?;
-            let tile = FacetTile {
-                f,
-                top,
-                tol: 1e-12 * scale,
-            };
+            let tile = FacetTile::new(f, top, 1e-12 * scale);
             run(&tile, &su, params, progress)
         }
         SimSurface::Raster(r) => {
@@ -390,6 +410,45 @@ pub fn simulate(
     }
 }
 
+/// Sums over the blocks merged so far.
+struct Totals {
+    tally: Tally,
+    counts: Vec<u64>,
+    reflected: f64,
+    multi: f64,
+    absorbed: f64,
+    masked: f64,
+    truncated: f64,
+}
+
+impl Totals {
+    /// Merge one wave's block results, in block order (`first` is the wave's first block):
+    /// the sums do not depend on the thread count.
+    fn merge(&mut self, first: u64, outs: Vec<Option<BlockOut>>) -> Result<(), SimError> {
+        for (b, out) in (first..).zip(outs) {
+            let out = out.ok_or(SimError::Cancelled)?;
+            self.reflected += out.reflected;
+            self.multi += out.multi;
+            self.absorbed += out.absorbed;
+            self.masked += out.masked;
+            self.truncated += out.truncated;
+            for (c, x) in self.counts.iter_mut().zip(&out.counts) {
+                *c += x;
+            }
+            let mut rim_at = out.rim_at.iter();
+            for e in &out.events {
+                let x = if e.is_rim() {
+                    *rim_at.next().expect("one point per rim event")
+                } else {
+                    [0.0; 2]
+                };
+                self.tally.add(e, x, b % 2 == 1);
+            }
+        }
+        Ok(())
+    }
+}
+
 fn run<T: Tile>(
     tile: &T,
     su: &Setup,
@@ -398,15 +457,18 @@ fn run<T: Tile>(
 ) -> Result<SimResult, SimError> {
     let blocks = params.rays.div_ceil(params.block);
     let nb = su.max_bounces as usize;
-    let mut tally = Tally::new(&su.det);
-    let mut counts = vec![0u64; nb + 2];
-    let (mut reflected, mut multi, mut absorbed, mut masked, mut truncated) =
-        (0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut totals = Totals {
+        tally: Tally::new(&su.det),
+        counts: vec![0u64; nb + 2],
+        reflected: 0.0,
+        multi: 0.0,
+        absorbed: 0.0,
+        masked: 0.0,
+        truncated: 0.0,
+    };
     let done = AtomicU64::new(0);
-    let mut start = 0u64;
-    while start < blocks {
-        let end = (start + WAVE as u64).min(blocks);
-        let outs: Vec<Option<BlockOut>> = (start..end)
+    let trace_wave = |start: u64, end: u64| -> Vec<Option<BlockOut>> {
+        (start..end)
             .into_par_iter()
             .map(|b| {
                 if progress.cancelled() {
@@ -419,24 +481,36 @@ fn run<T: Tile>(
                 (progress.report)(k as f64 / blocks as f64);
                 Some(out)
             })
-            .collect();
-        // Merge in block order: the sums do not depend on the thread count.
-        for (b, out) in (start..end).zip(outs) {
-            let out = out.ok_or(SimError::Cancelled)?;
-            reflected += out.reflected;
-            multi += out.multi;
-            absorbed += out.absorbed;
-            masked += out.masked;
-            truncated += out.truncated;
-            for (c, x) in counts.iter_mut().zip(&out.counts) {
-                *c += x;
-            }
-            for e in &out.events {
-                tally.add(e, b % 2 == 1);
-            }
-        }
+            .collect()
+    };
+    // The serial merge of one wave runs while the next wave is traced.
+    let mut pending: Option<(u64, Vec<Option<BlockOut>>)> = None;
+    let mut start = 0u64;
+    while start < blocks {
+        let end = (start + WAVE as u64).min(blocks);
+        let (merged, outs) = rayon::join(
+            || match pending.take() {
+                Some((first, outs)) => totals.merge(first, outs),
+                None => Ok(()),
+            },
+            || trace_wave(start, end),
+        );
+        merged?;
+        pending = Some((start, outs));
         start = end;
     }
+    if let Some((first, outs)) = pending {
+        totals.merge(first, outs)?;
+    }
+    let Totals {
+        mut tally,
+        counts,
+        reflected,
+        multi,
+        absorbed,
+        masked,
+        truncated,
+    } = totals;
     let r = params.rays as f64;
     tally.scale(r);
     let Tally {

@@ -40,15 +40,20 @@ pub(crate) enum Segment {
 pub(crate) trait Tile: Sync {
     /// Cell size (x, y) in mm.
     fn cell(&self) -> (f64, f64);
+    /// Cells per period (x, y).
+    fn dims(&self) -> (usize, usize);
     /// Highest surface point, mm.
     fn top(&self) -> f64;
-    /// Intersect the surface of cell (ix, iy) (unwrapped indices) with the ray on
-    /// [t0, t1]. `entered` is the axis and step direction through which the ray entered
-    /// the cell, `None` for the cell the segment starts in.
+    /// Intersect the surface of cell (ix, iy) (unwrapped indices; `wrapped` is the same
+    /// cell's index inside the period) with the ray on [t0, t1]. `entered` is the axis and
+    /// step direction through which the ray entered the cell, `None` for the cell the
+    /// segment starts in.
+    #[allow(clippy::too_many_arguments)]
     fn visit(
         &self,
         ix: i64,
         iy: i64,
+        wrapped: (usize, usize),
         ray: &Ray,
         t0: f64,
         t1: f64,
@@ -60,11 +65,32 @@ pub(crate) struct FacetTile<'a> {
     pub f: &'a FacetField,
     pub top: f64,
     pub tol: f64,
+    /// Unit normal of each facet's plane, computed once (one per bounce otherwise).
+    normals: Vec<DVec3>,
+}
+
+impl<'a> FacetTile<'a> {
+    pub fn new(f: &'a FacetField, top: f64, tol: f64) -> FacetTile<'a> {
+        let normals =
+            f.p.iter()
+                .zip(&f.q)
+                .map(|(&p, &q)| DVec3::new(-p, -q, 1.0).normalize())
+                .collect();
+        FacetTile {
+            f,
+            top,
+            tol,
+            normals,
+        }
+    }
 }
 
 impl Tile for FacetTile<'_> {
     fn cell(&self) -> (f64, f64) {
         (self.f.facet_size_mm, self.f.facet_size_mm)
+    }
+    fn dims(&self) -> (usize, usize) {
+        (self.f.w, self.f.h)
     }
     fn top(&self) -> f64 {
         self.top
@@ -73,6 +99,7 @@ impl Tile for FacetTile<'_> {
         &self,
         ix: i64,
         iy: i64,
+        (wx, wy): (usize, usize),
         ray: &Ray,
         t0: f64,
         t1: f64,
@@ -80,14 +107,14 @@ impl Tile for FacetTile<'_> {
     ) -> Step {
         let f = self.f;
         let s = f.facet_size_mm;
-        let i = (iy.rem_euclid(f.h as i64) as usize) * f.w + ix.rem_euclid(f.w as i64) as usize;
+        let i = wy * f.w + wx;
         let (p, q) = (f.p[i], f.q[i]);
         let (cx, cy) = ((ix as f64 + 0.5) * s, (iy as f64 + 0.5) * s);
         let at = ray.o + t0 * ray.d;
         let f0 = at.z - (f.z_mm[i] + p * (at.x - cx) + q * (at.y - cy));
         // Rate of change of (ray height − plane height) along the ray.
         let g = ray.d.z - p * ray.d.x - q * ray.d.y;
-        let nf = || DVec3::new(-p, -q, 1.0).normalize();
+        let nf = || self.normals[i];
         if f0 < -self.tol {
             return match entered {
                 // Below this cell's plane on entry: the vertical wall on the shared edge,
@@ -120,6 +147,9 @@ impl Tile for RasterTile<'_> {
     fn cell(&self) -> (f64, f64) {
         (self.r.dx_mm, self.r.dy_mm)
     }
+    fn dims(&self) -> (usize, usize) {
+        (self.r.nx, self.r.ny)
+    }
     fn top(&self) -> f64 {
         self.top
     }
@@ -127,17 +157,15 @@ impl Tile for RasterTile<'_> {
         &self,
         ix: i64,
         iy: i64,
+        (i0, j0): (usize, usize),
         ray: &Ray,
         t0: f64,
         t1: f64,
         _entered: Option<(usize, i64)>,
     ) -> Step {
         let r = self.r;
-        let (nx, ny) = (r.nx as i64, r.ny as i64);
-        let i0 = ix.rem_euclid(nx) as usize;
-        let j0 = iy.rem_euclid(ny) as usize;
-        let i1 = (i0 + 1) % r.nx;
-        let j1 = (j0 + 1) % r.ny;
+        let i1 = if i0 + 1 == r.nx { 0 } else { i0 + 1 };
+        let j1 = if j0 + 1 == r.ny { 0 } else { j0 + 1 };
         let zat = |i: usize, j: usize| r.z_mm[j * r.nx + i] as f64;
         let (z00, z10, z01, z11) = (zat(i0, j0), zat(i1, j0), zat(i0, j1), zat(i1, j1));
         let (dx, dy) = (r.dx_mm, r.dy_mm);
@@ -192,11 +220,31 @@ pub(crate) fn trace_segment<T: Tile>(tile: &T, ray: &Ray) -> Segment {
     let top = tile.top();
     let mut ix = (o.x / cx).floor() as i64;
     let mut iy = (o.y / cy).floor() as i64;
+    // The cell's index inside the period, stepped with the walk (no division per cell).
+    let (nx, ny) = tile.dims();
+    let mut wx = ix.rem_euclid(nx as i64) as usize;
+    let mut wy = iy.rem_euclid(ny as i64) as usize;
+    let step = |w: usize, s: i64, n: usize| -> usize {
+        if s > 0 {
+            if w + 1 == n {
+                0
+            } else {
+                w + 1
+            }
+        } else if w == 0 {
+            n - 1
+        } else {
+            w - 1
+        }
+    };
+    // One division per axis: t = (boundary − o)·(1/d).
     let axis_setup = |o: f64, d: f64, c: f64, i: i64| -> (i64, f64, f64) {
         if d > 0.0 {
-            (1, ((((i + 1) as f64) * c - o) / d).max(0.0), c / d)
+            let inv = 1.0 / d;
+            (1, ((((i + 1) as f64) * c - o) * inv).max(0.0), c * inv)
         } else if d < 0.0 {
-            (-1, (((i as f64) * c - o) / d).max(0.0), -c / d)
+            let inv = 1.0 / d;
+            (-1, (((i as f64) * c - o) * inv).max(0.0), -c * inv)
         } else {
             (0, f64::INFINITY, f64::INFINITY)
         }
@@ -210,7 +258,7 @@ pub(crate) fn trace_segment<T: Tile>(tile: &T, ray: &Ray) -> Segment {
             return Segment::Exit;
         }
         let t1 = tmx.min(tmy);
-        if let Step::Hit { t, n } = tile.visit(ix, iy, ray, t0, t1, entered) {
+        if let Step::Hit { t, n } = tile.visit(ix, iy, (wx, wy), ray, t0, t1, entered) {
             return Segment::Hit { t, n };
         }
         if !t1.is_finite() {
@@ -223,11 +271,13 @@ pub(crate) fn trace_segment<T: Tile>(tile: &T, ray: &Ray) -> Segment {
         }
         if tmx < tmy {
             ix += sx;
+            wx = step(wx, sx, nx);
             t0 = tmx;
             tmx += tdx;
             entered = Some((0, sx));
         } else {
             iy += sy;
+            wy = step(wy, sy, ny);
             t0 = tmy;
             tmy += tdy;
             entered = Some((1, sy));
@@ -308,11 +358,7 @@ mod tests {
         let q: Vec<f64> = (0..n).map(|_| rng.gen_range(-0.6..0.6)).collect();
         let z: Vec<f64> = (0..n).map(|_| rng.gen_range(0.0..0.4)).collect();
         let f = field(3, 3, 1.0, &p, &q, &z);
-        let tile = FacetTile {
-            f: &f,
-            top: f.top_mm(),
-            tol: 1e-12,
-        };
+        let tile = FacetTile::new(&f, f.top_mm(), 1e-12);
         let h = |x: f64, y: f64| f.height_at(x, y);
         let mut walls = 0;
         for ray in random_rays(300, f.top_mm(), (3.0, 3.0), 1) {

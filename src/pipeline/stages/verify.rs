@@ -131,7 +131,9 @@ inputs! {
 impl Stage for SimulateStage {
     const NAME: &'static str = "simulate";
     // 2: weighted lobe, rim bins, noise floor, tilted-light reference (issue 11).
-    const VERSION: u32 = 2;
+    // 3: faster tracer (issue 14): Ziggurat normals for the lobe, closed-form Fresnel root,
+    //    one division for the lobe weight: the same estimator, other random numbers.
+    const VERSION: u32 = 3;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateIn<'a>;
@@ -155,8 +157,8 @@ inputs! {
 
 impl Stage for SimulateMilledStage {
     const NAME: &'static str = "simulate-milled";
-    // 2: as `simulate` (issue 11).
-    const VERSION: u32 = 2;
+    // 2: as `simulate` (issue 11). 3: as `simulate` (issue 14).
+    const VERSION: u32 = 3;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateMilledIn<'a>;

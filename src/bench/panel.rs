@@ -4,11 +4,11 @@
 //! CPU time ÷ wall time ≥ 1.7 on 2 cores).
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use super::{scale::wait_with_usage, workspace, Res};
+use super::{scale::cold_child_build, workspace, Res};
 
 /// What one cold build measured, and the panel figures its summary reported.
 struct Measured {
@@ -81,40 +81,14 @@ fn one_tile(text: &str) -> Res<String> {
 /// `build-finished` event.
 fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
     let stem = project.file_stem().and_then(|s| s.to_str()).unwrap_or("p");
-    let (out, cache) = (
-        root.join(format!("out-{stem}")),
-        root.join(format!("cache-{stem}")),
-    );
     let events = root.join(format!("events-{stem}.jsonl"));
-    let start = Instant::now();
-    let child = Command::new(std::env::current_exe()?)
-        .arg("build")
-        .arg(project)
-        .arg("--out")
-        .arg(&out)
-        .arg("--cache")
-        .arg(&cache)
-        .args(["--message-format", "json"])
-        .stdout(std::fs::File::create(&events)?)
-        .stderr(Stdio::null())
-        .spawn()?;
-    let pid = child.id();
-    let stop = AtomicBool::new(false);
-    let (waited, runnable) = std::thread::scope(|s| {
-        let sampler = s.spawn(|| runnable_threads(pid, &stop));
-        let waited = wait_with_usage(pid as libc::pid_t);
-        stop.store(true, Ordering::Relaxed);
-        (waited, sampler.join().unwrap_or(0.0))
-    });
-    let (status, usage) = waited?;
-    let wall_s = start.elapsed().as_secs_f64();
-    if status != 0 {
-        return Err(format!(
-            "`glint build {}` failed (status {status})",
-            project.display()
-        )
-        .into());
-    }
+    let (run, runnable) = cold_child_build(
+        project,
+        root,
+        &["--message-format", "json"],
+        (std::fs::File::create(&events)?.into(), Stdio::null()),
+        runnable_threads,
+    )?;
     let text = std::fs::read_to_string(&events)?;
     let finished: serde_json::Value = text
         .lines()
@@ -122,10 +96,9 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
         .find(|e| e["reason"] == "build-finished")
         .ok_or("the build printed no build-finished event")?;
     let count = |v: &serde_json::Value| v.as_u64().unwrap_or(0) as usize;
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     Ok(Measured {
-        wall_s,
-        cpu_s: tv(usage.ru_utime) + tv(usage.ru_stime),
+        wall_s: run.wall_s,
+        cpu_s: run.cpu_s,
         runnable,
         tiles: match finished["panel"].is_object() {
             true => count(&finished["panel"]["tiles"]),

@@ -2,8 +2,9 @@
 //! of 0.254 mm (same machine step), both built cold in this run, each in a child process
 //! so that its peak resident memory is its own (issue 14).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use super::{workspace, Res};
@@ -72,9 +73,27 @@ fn resized(text: &str, n: usize, size: f64) -> Res<String> {
     Ok(doc.to_string())
 }
 
-/// Build `project` cold (fresh cache and output) in a child `glint build`, and read the
-/// tile's figures from its report.json.
-fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
+/// What a cold child build took.
+pub(super) struct ChildBuild {
+    /// Its output folder.
+    pub out: PathBuf,
+    pub wall_s: f64,
+    /// User + system time, of this child only.
+    pub cpu_s: f64,
+    pub peak_rss_bytes: u64,
+}
+
+/// Build `project` cold (fresh output and cache folders under `root`) in a child
+/// `glint build` with the `extra` arguments and the given stdout and stderr. `watch(pid,
+/// stop)` runs beside the wait, until `stop` is set, and its result comes back with the
+/// build's (`bench panel` samples the child's threads with it).
+pub(super) fn cold_child_build<T: Send>(
+    project: &Path,
+    root: &Path,
+    extra: &[&str],
+    (stdout, stderr): (Stdio, Stdio),
+    watch: impl FnOnce(u32, &AtomicBool) -> T + Send,
+) -> Res<(ChildBuild, T)> {
     let stem = project.file_stem().and_then(|s| s.to_str()).unwrap_or("p");
     let (out, cache) = (
         root.join(format!("out-{stem}")),
@@ -88,9 +107,20 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
         .arg(&out)
         .arg("--cache")
         .arg(&cache)
-        .stdout(Stdio::null())
+        .args(extra)
+        .stdout(stdout)
+        .stderr(stderr)
         .spawn()?;
-    let (status, usage) = wait_with_usage(child.id() as libc::pid_t)?;
+    let pid = child.id();
+    let stop = AtomicBool::new(false);
+    let (waited, watched) = std::thread::scope(|s| {
+        let watcher = s.spawn(|| watch(pid, &stop));
+        let waited = wait_with_usage(pid as libc::pid_t);
+        stop.store(true, Ordering::Relaxed);
+        (waited, watcher.join())
+    });
+    let (status, usage) = waited?;
+    let watched = watched.map_err(|_| "the build's watcher panicked")?;
     let wall_s = start.elapsed().as_secs_f64();
     if status != 0 {
         return Err(format!(
@@ -99,7 +129,29 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
         )
         .into());
     }
-    let report_path = std::fs::read_dir(&out)?
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    let run = ChildBuild {
+        out,
+        wall_s,
+        cpu_s: tv(usage.ru_utime) + tv(usage.ru_stime),
+        // Linux reports ru_maxrss in KiB.
+        peak_rss_bytes: usage.ru_maxrss.max(0) as u64 * 1024,
+    };
+    Ok((run, watched))
+}
+
+/// Build `project` cold in a child `glint build`, and read the tile's figures from its
+/// report.json.
+fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
+    let (run, ()) = cold_child_build(
+        project,
+        root,
+        &[],
+        (Stdio::null(), Stdio::inherit()),
+        |_, _| (),
+    )?;
+    let out = &run.out;
+    let report_path = std::fs::read_dir(out)?
         .flatten()
         .map(|e| e.path().join("report.json"))
         .find(|p| p.is_file())
@@ -110,12 +162,10 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
     let edges = 2.0
         * facets[0].as_f64().ok_or("report.json: facets")?
         * facets[1].as_f64().ok_or("report.json: facets")?;
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     Ok(Measured {
-        wall_s,
-        cpu_s: tv(usage.ru_utime) + tv(usage.ru_stime),
-        // Linux reports ru_maxrss in KiB.
-        peak_rss_bytes: usage.ru_maxrss.max(0) as u64 * 1024,
+        wall_s: run.wall_s,
+        cpu_s: run.cpu_s,
+        peak_rss_bytes: run.peak_rss_bytes,
         a_v: m["A_v"].as_f64().ok_or("report.json: metrics.A_v")?,
         v_per_edge: m["V_count"]
             .as_f64()
@@ -126,7 +176,7 @@ fn cold_build(project: &Path, root: &Path) -> Res<Measured> {
 
 /// Reap the child and return its exit status and resource usage (its own peak RSS, which
 /// `getrusage(RUSAGE_CHILDREN)` would mix with earlier children).
-pub(super) fn wait_with_usage(pid: libc::pid_t) -> Res<(i32, libc::rusage)> {
+fn wait_with_usage(pid: libc::pid_t) -> Res<(i32, libc::rusage)> {
     let mut status = 0;
     // SAFETY: rusage is plain old data; wait4 fills it for the child we spawned.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };

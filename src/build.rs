@@ -6,6 +6,9 @@
 //!   in with one atomic `renameat2(RENAME_EXCHANGE)` (two renames where that is missing), so
 //!   a reader sees the old folder or the new one, never a mixture or a half-written file;
 //! - a failed or cancelled tile leaves its previous folder untouched;
+//! - the files are blobs in the store (`engine::blob`), copied into the staging folder
+//!   through a buffer and re-hashed on the way: a file is never held whole in memory, and a
+//!   blob damaged since the stage's hit check fails the copy (the old folder stays);
 //! - nothing in an output folder depends on timing or thread count (timings go to the event
 //!   stream and the cache's build log, not into reports).
 
@@ -20,7 +23,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::engine::{
-    remote::Remote, store, Digest, Engine, Event, Sink, Source, Status, Store, TileFailure,
+    remote::Remote, store, Blob, Digest, Engine, Event, Sink, Source, Status, Store, TileFailure,
 };
 use crate::pipeline::{self, panel::PanelPieceData, TileContext};
 use crate::project::{self, Project, Tile};
@@ -219,7 +222,7 @@ pub fn build(
                 let done = match pipeline::build_tile(engine, project, tile) {
                     Ok(mut products) => Done {
                         piece: products.panel_piece.take(),
-                        written: materialise(out_dir, &tile.name, &products.files),
+                        written: materialise(&engine.store, out_dir, &tile.name, &products.files),
                         result: Ok((products.figures, products.warnings)),
                     },
                     Err(f) => Done {
@@ -360,8 +363,14 @@ fn earlier_result(out_dir: &Path, tile: &str) -> TileResult {
     }
 }
 
-/// Replace `out/<tile>/` by exactly `files`, atomically (see the module invariants).
-pub fn materialise(out_dir: &Path, tile: &str, files: &[(String, Arc<Vec<u8>>)]) -> io::Result<()> {
+/// Replace `out/<tile>/` by exactly `files`, copied out of `store`, atomically (see the
+/// module invariants).
+pub fn materialise(
+    store: &Store,
+    out_dir: &Path,
+    tile: &str,
+    files: &[(String, Blob)],
+) -> io::Result<()> {
     fs::create_dir_all(out_dir)?;
     let dest = out_dir.join(tile);
     let manifest = manifest(files);
@@ -369,19 +378,19 @@ pub fn materialise(out_dir: &Path, tile: &str, files: &[(String, Arc<Vec<u8>>)])
         .ok()
         .as_deref()
         == Some(&manifest)
-        && files.iter().all(|(name, bytes)| {
-            fs::metadata(dest.join(name)).is_ok_and(|m| m.len() == bytes.len() as u64)
-        })
+        && files
+            .iter()
+            .all(|(name, blob)| fs::metadata(dest.join(name)).is_ok_and(|m| m.len() == blob.len()))
     {
         return Ok(());
     }
     let staging = tempfile::Builder::new()
         .prefix(&format!(".{tile}.new-"))
         .tempdir_in(out_dir)?;
-    for (name, bytes) in files {
-        let path = staging.path().join(name);
-        fs::write(&path, bytes.as_slice())?;
-        fs::File::open(&path)?.sync_all()?;
+    for (name, blob) in files {
+        let mut file = fs::File::create(staging.path().join(name))?;
+        crate::engine::blob::copy_blob(store, blob, &mut file)?;
+        file.sync_all()?;
     }
     fs::write(staging.path().join(".glint-manifest"), &manifest)?;
     let staged = staging.keep();
@@ -422,10 +431,11 @@ fn remove_leftovers(out_dir: &Path) {
     }
 }
 
-fn manifest(files: &[(String, Arc<Vec<u8>>)]) -> String {
+/// One line per file: its blake3 digest (the blob's name) and its name.
+fn manifest(files: &[(String, Blob)]) -> String {
     let mut s = String::new();
-    for (name, bytes) in files {
-        s.push_str(&format!("{} {name}\n", blake3::hash(bytes).to_hex()));
+    for (name, blob) in files {
+        s.push_str(&format!("{} {name}\n", blob.digest().to_hex()));
     }
     s
 }
@@ -642,17 +652,25 @@ fn write_index(
 mod tests {
     use super::*;
 
+    /// Files as blobs in a fresh store.
+    fn blobs(store: &Store, files: &[(&str, &[u8])]) -> Vec<(String, Blob)> {
+        let sink = crate::engine::blob::BlobSink::new(store);
+        files
+            .iter()
+            .map(|(name, bytes)| (name.to_string(), sink.bytes(bytes).unwrap()))
+            .collect()
+    }
+
     #[test]
     fn materialise_replaces_the_folder_whole() {
         let dir = tempfile::tempdir().unwrap();
-        let a = vec![
-            ("x.txt".to_string(), Arc::new(b"one".to_vec())),
-            ("y.txt".to_string(), Arc::new(b"two".to_vec())),
-        ];
-        materialise(dir.path(), "t", &a).unwrap();
+        let cache = tempfile::tempdir().unwrap();
+        let store = Store::open(cache.path()).unwrap();
+        let a = blobs(&store, &[("x.txt", b"one"), ("y.txt", b"two")]);
+        materialise(&store, dir.path(), "t", &a).unwrap();
         assert_eq!(fs::read(dir.path().join("t/x.txt")).unwrap(), b"one");
-        let b = vec![("x.txt".to_string(), Arc::new(b"three".to_vec()))];
-        materialise(dir.path(), "t", &b).unwrap();
+        let b = blobs(&store, &[("x.txt", b"three")]);
+        materialise(&store, dir.path(), "t", &b).unwrap();
         assert_eq!(fs::read(dir.path().join("t/x.txt")).unwrap(), b"three");
         assert!(
             !dir.path().join("t/y.txt").exists(),
@@ -664,5 +682,28 @@ mod tests {
             .filter(|e| e.file_name() != "t")
             .collect();
         assert!(leftovers.is_empty(), "no staging folders left behind");
+    }
+
+    #[test]
+    fn a_damaged_blob_is_never_copied_out_and_the_old_folder_stays() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = tempfile::tempdir().unwrap();
+        let store = Store::open(cache.path()).unwrap();
+        let old = blobs(&store, &[("t.gcode", b"G0 Z5\n")]);
+        materialise(&store, dir.path(), "t", &old).unwrap();
+        let program: Vec<u8> = (0..300_000u32).flat_map(|i| i.to_le_bytes()).collect();
+        let new = blobs(&store, &[("a.txt", b"fine"), ("t.gcode", &program)]);
+        let hex = new[1].1.digest().to_hex();
+        let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
+        let mut bytes = fs::read(&object).unwrap();
+        bytes[1_000_000] ^= 1;
+        fs::write(&object, &bytes).unwrap();
+        assert!(materialise(&store, dir.path(), "t", &new).is_err());
+        assert_eq!(fs::read(dir.path().join("t/t.gcode")).unwrap(), b"G0 Z5\n");
+        assert!(!dir.path().join("t/a.txt").exists());
+        // A missing blob fails the same way.
+        fs::remove_file(&object).unwrap();
+        assert!(materialise(&store, dir.path(), "t", &new).is_err());
+        assert_eq!(fs::read(dir.path().join("t/t.gcode")).unwrap(), b"G0 Z5\n");
     }
 }

@@ -236,7 +236,7 @@ fn a_crate_version_change_reruns_every_stage_whose_output_carries_it() {
         remote: None,
         inflight: Default::default(),
     };
-    // stage → (status, output) of a build that prints `version`.
+    // stage → (status, key) of a build that prints `version`.
     let build = |version: &str| -> BTreeMap<String, (Status, Digest)> {
         sink.0.lock().unwrap().clear();
         let mut cx = TileContext::new(&project, &project.tiles[0]).unwrap();
@@ -247,18 +247,23 @@ fn a_crate_version_change_reruns_every_stage_whose_output_carries_it() {
             .iter()
             .filter_map(|e| match e {
                 Event::Stage {
-                    stage,
-                    status,
-                    output,
-                    ..
-                } => Some((stage.clone(), (*status, Digest::from_hex(output).unwrap()))),
+                    stage, status, key, ..
+                } => Some((stage.clone(), (*status, Digest::from_hex(key).unwrap()))),
                 _ => None,
             })
             .collect()
     };
-    let bytes = |d: &Digest| match store.get(d).unwrap() {
-        Read_::Hit(b) => b,
-        other => panic!("object {d}: {other:?}"),
+    // A stage's output object and the blobs it names (its large files), end to end.
+    let bytes = |key: &Digest| -> Vec<u8> {
+        let entry = store.action(key).expect("an action entry");
+        let mut all = Vec::new();
+        for d in entry.objects() {
+            match store.get(d).unwrap() {
+                Read_::Hit(b) => all.extend(b),
+                other => panic!("object {d}: {other:?}"),
+            }
+        }
+        all
     };
     let (a, b) = ("0.0.0-marker-a", "0.0.0-marker-b");
     let first = build(a);

@@ -14,6 +14,7 @@
 //! On a hit the output object is re-hashed (a flipped byte is a miss, reported and repaired)
 //! but decoded only if a later stage actually needs the value ([`Artifact::value`]).
 
+pub mod blob;
 mod inflight;
 pub mod remote;
 pub mod store;
@@ -26,8 +27,9 @@ use std::time::Instant;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+pub use blob::Blob;
 pub use inflight::InFlight;
-pub use store::{Digest, Store};
+pub use store::{ActionEntry, Digest, Store};
 
 /// Parameters flattened to `dotted.key → canonical JSON value`: the form keys and
 /// `--explain` use. BTreeMap: sorted, so canonical.
@@ -84,9 +86,22 @@ impl From<crate::types::Cancelled> for StageError {
 }
 
 /// What a running stage may use besides its parameters and inputs: cancellation and
-/// progress (no I/O).
+/// progress, and a writer for its large files (blobs). The stage does no I/O itself: it
+/// writes to the `impl Write` it is given.
 pub struct StageCtx<'a> {
     pub progress: &'a crate::types::Progress<'a>,
+    pub blobs: &'a blob::BlobSink<'a>,
+}
+
+impl StageCtx<'_> {
+    /// Stream a large file into the store (see [`blob`]): `write` writes it to the writer
+    /// it is given and may return a value besides; the output keeps the [`Blob`].
+    pub fn blob<T>(
+        &self,
+        write: impl FnOnce(&mut dyn std::io::Write) -> Result<T, StageError>,
+    ) -> Result<(Blob, T), StageError> {
+        self.blobs.write(write)
+    }
 }
 
 /// A pure build step.
@@ -384,18 +399,19 @@ impl Engine<'_> {
                 store: self.store.clone(),
             }
         };
-        if let Some(out) = self.store.action(&key) {
-            match self.store.check(&out) {
-                Ok(store::Check::Intact { .. }) => return Ok(hit(out, Source::Local)),
-                Ok(store::Check::Corrupt) => {
+        // A hit needs the output object and every blob it names intact.
+        if let Some(entry) = self.store.action(&key) {
+            match self.store.check_entry(&entry) {
+                Ok(store::EntryCheck::Intact) => return Ok(hit(entry.output, Source::Local)),
+                Ok(store::EntryCheck::Corrupt(object)) => {
                     corrupt = true;
                     self.sink.event(&Event::CacheCorrupt {
                         tile: tile.into(),
                         stage: S::NAME.into(),
-                        object: out.to_hex().to_string(),
+                        object: object.to_hex().to_string(),
                     });
                 }
-                Ok(store::Check::Missing) => {}
+                Ok(store::EntryCheck::Missing) => {}
                 Err(e) => return Err(fail(StageError::Failed(e.to_string()))),
             }
         }
@@ -412,19 +428,19 @@ impl Engine<'_> {
                         break None;
                     }
                     flight.wait();
-                    if let Some(out) = self.store.action(&key) {
-                        if let Ok(store::Check::Intact { .. }) = self.store.check(&out) {
-                            return Ok(hit(out, Source::Local));
+                    if let Some(entry) = self.store.action(&key) {
+                        if let Ok(store::EntryCheck::Intact) = self.store.check_entry(&entry) {
+                            return Ok(hit(entry.output, Source::Local));
                         }
                     }
                 }
             }
         };
-        if let Some(out) = self.fetch_remote(tile, S::NAME, &key) {
+        if let Some(entry) = self.fetch_remote(tile, S::NAME, &key) {
             self.store
-                .set_action(&key, &out)
+                .set_action(&key, &entry)
                 .map_err(|e| fail(StageError::Failed(e.to_string())))?;
-            return Ok(hit(out, Source::Remote));
+            return Ok(hit(entry.output, Source::Remote));
         }
         let explain = self.explain(&explain_path, &record, corrupt);
         if S::LONG {
@@ -439,14 +455,17 @@ impl Engine<'_> {
             report: &report,
         };
         let running = inflight::RunningHere::enter();
+        let blobs = blob::BlobSink::new(&self.store);
         let result = S::run(
             params,
             inputs,
             &StageCtx {
                 progress: &progress,
+                blobs: &blobs,
             },
         );
         drop(running);
+        let blobs = blobs.into_written();
         let value = match result {
             Ok(v) => v,
             Err(e) => {
@@ -469,10 +488,12 @@ impl Engine<'_> {
                     .map_err(std::io::Error::other)
             })
             .map_err(|e| fail(StageError::Failed(e.to_string())))?;
+        // The entry comes last: it names objects that are all already stored.
+        let entry = ActionEntry::new(out, blobs);
         self.store
-            .set_action(&key, &out)
+            .set_action(&key, &entry)
             .map_err(|e| fail(StageError::Failed(e.to_string())))?;
-        self.share_remote(&key, &out);
+        self.share_remote(&key, &entry);
         self.save_record(&explain_path, &record);
         self.sink
             .event(&stage_event(Status::Built, Source::Local, &out, explain));
@@ -485,30 +506,36 @@ impl Engine<'_> {
         Ok(art)
     }
 
-    /// A local miss asks the remote: its action entry, then the object it names, downloaded
-    /// into the local store and re-hashed there. `None` is a miss (a fault, reported once,
-    /// is a miss too).
-    fn fetch_remote(&self, tile: &str, stage: &str, key: &Digest) -> Option<Digest> {
+    /// A local miss asks the remote: its action entry, then every object it names (the
+    /// output and its blobs) that is not here already, downloaded into the local store and
+    /// re-hashed there. `None` is a miss: so is an entry any of whose objects the remote
+    /// lacks or serves wrong (a fault, reported once, is a miss too).
+    fn fetch_remote(&self, tile: &str, stage: &str, key: &Digest) -> Option<ActionEntry> {
         let remote = self.remote.filter(|r| r.usable())?;
-        let result = remote.action(key).and_then(|entry| match entry {
-            None => Ok(None),
-            Some(out) => match self.store.check(&out)? {
-                // Already here (another project or tile made the same bytes).
-                store::Check::Intact { .. } => Ok(Some(out)),
-                _ => match remote.fetch(&self.store, &out)? {
-                    remote::Fetched::Stored { .. } => Ok(Some(out)),
-                    // An action entry whose object is gone is a miss.
-                    remote::Fetched::Missing => Ok(None),
+        let fetch_all = |entry: ActionEntry| -> Result<Option<ActionEntry>, remote::Fault> {
+            for object in entry.objects() {
+                // Already here (another project or tile made the same bytes)?
+                if let store::Check::Intact { .. } = self.store.check(object)? {
+                    continue;
+                }
+                match remote.fetch(&self.store, object)? {
+                    remote::Fetched::Stored { .. } => {}
+                    remote::Fetched::Missing => return Ok(None),
                     remote::Fetched::Corrupt => {
                         self.sink.event(&Event::RemoteCorrupt {
                             tile: tile.into(),
                             stage: stage.into(),
-                            object: out.to_hex().to_string(),
+                            object: object.to_hex().to_string(),
                         });
-                        Ok(None)
+                        return Ok(None);
                     }
-                },
-            },
+                }
+            }
+            Ok(Some(entry))
+        };
+        let result = remote.action(key).and_then(|entry| match entry {
+            None => Ok(None),
+            Some(entry) => fetch_all(entry),
         });
         result.unwrap_or_else(|fault| {
             self.remote_fault(remote, &fault);
@@ -516,10 +543,10 @@ impl Engine<'_> {
         })
     }
 
-    /// Share a built output: the object first, then the action entry naming it.
-    fn share_remote(&self, key: &Digest, out: &Digest) {
+    /// Share a built output: its blobs and object first, then the action entry naming them.
+    fn share_remote(&self, key: &Digest, entry: &ActionEntry) {
         if let Some(remote) = self.remote.filter(|r| r.writable()) {
-            if let Err(fault) = remote.upload(&self.store, key, out) {
+            if let Err(fault) = remote.upload(&self.store, key, entry) {
                 self.remote_fault(remote, &fault);
             }
         }

@@ -4,11 +4,13 @@
 //!
 //! The remote is a second tier behind the local [`Store`]; the engine asks it only after a
 //! local miss. Invariants (ARCHITECTURE.md, "REAPI"):
-//! - an action entry is the output's hex digest and a newline, as in the local store;
+//! - an action entry is the output's hex digest and a newline, then one line per blob the
+//!   output names, as in the local store;
 //! - a download is streamed into the local store, re-hashed on the way, and stored only if
 //!   it hashes to the name the action entry gave; nothing is used before it is stored;
-//! - an upload streams the local object, re-hashed as it is read, and an action entry is
-//!   uploaded only after the object it names was accepted;
+//! - an upload streams the local objects (the blobs, then the output), re-hashed as they are
+//!   read, and an action entry is uploaded only after every object it names was accepted;
+//!   an entry any of whose objects the remote lacks is a miss;
 //! - a fault (refused connection, timeout, 5xx, a refused `PUT`, a short body) never fails a
 //!   build: the first one is reported once and the remote is not used again in this build.
 //!   A `404` is an ordinary miss.
@@ -18,7 +20,7 @@ use std::io::Read;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use super::store::{Digest, Incoming, Store, StoreError};
+use super::store::{ActionEntry, Digest, Incoming, Store, StoreError};
 
 /// Where the shared cache is and how to talk to it. Comes from the command line and the
 /// environment only: a project file must not choose where a build uploads.
@@ -227,8 +229,9 @@ impl Remote {
         }
     }
 
-    /// The output digest the remote action cache holds for `key`; `None` on a miss.
-    pub fn action(&self, key: &Digest) -> Result<Option<Digest>, Fault> {
+    /// The action entry the remote holds for `key` (the output's digest and its blobs');
+    /// `None` on a miss.
+    pub fn action(&self, key: &Digest) -> Result<Option<ActionEntry>, Fault> {
         let Some(body) = self.get(&self.url("ac", key))? else {
             return Ok(None);
         };
@@ -237,9 +240,9 @@ impl Remote {
             .limit(MAX_ACTION_BYTES)
             .read_to_string()
             .map_err(Fault::from)?;
-        Digest::from_hex(text.trim())
+        ActionEntry::parse(&text)
             .map(Some)
-            .map_err(|_| Fault::BadAction(key.to_hex()[..12].to_string()))
+            .ok_or_else(|| Fault::BadAction(key.to_hex()[..12].to_string()))
     }
 
     /// Download an object straight into the local store, re-hashed on the way.
@@ -258,14 +261,17 @@ impl Remote {
         }
     }
 
-    /// Upload an object and then the action entry that names it.
-    pub fn upload(&self, store: &Store, key: &Digest, output: &Digest) -> Result<(), Fault> {
-        let Some(mut object) = store.open_object(output)? else {
-            return Ok(()); // removed by a concurrent gc: nothing to share
-        };
-        let len = object.len();
-        self.put(&self.url("cas", output), &mut object, len)?;
-        let entry = format!("{}\n", output.to_hex());
+    /// Upload an entry's objects (its blobs, then the output) and then the entry that
+    /// names them.
+    pub fn upload(&self, store: &Store, key: &Digest, entry: &ActionEntry) -> Result<(), Fault> {
+        for digest in entry.objects() {
+            let Some(mut object) = store.open_object(digest)? else {
+                return Ok(()); // removed by a concurrent gc: nothing to share
+            };
+            let len = object.len();
+            self.put(&self.url("cas", digest), &mut object, len)?;
+        }
+        let entry = entry.to_text();
         self.put(
             &self.url("ac", key),
             &mut entry.as_bytes(),

@@ -160,7 +160,7 @@ fn a_silent_server_is_given_up_on_within_the_timeout() {
 }
 
 #[test]
-fn upload_sends_the_object_then_the_action_entry_with_the_header() {
+fn upload_sends_the_blobs_and_object_then_the_action_entry_with_the_header() {
     let (url, log) = serve(Arc::new(|_: &Seen| Some(response("201 Created", b""))));
     let remote = client(
         &format!("{url}/team/"),
@@ -168,9 +168,11 @@ fn upload_sends_the_object_then_the_action_entry_with_the_header() {
         Some("Authorization: Bearer s3cret"),
     );
     let (_d, store) = store();
-    let out = store.put(b"an output").unwrap();
+    let blob = store.put(b"a long program").unwrap();
+    let out = store.put(b"an output naming the program").unwrap();
     let key = blake3::hash(b"a key");
-    remote.upload(&store, &key, &out).unwrap();
+    let entry = ActionEntry::new(out, vec![blob]);
+    remote.upload(&store, &key, &entry).unwrap();
     let seen = log.lock().unwrap().clone();
     let paths: Vec<_> = seen
         .iter()
@@ -179,12 +181,21 @@ fn upload_sends_the_object_then_the_action_entry_with_the_header() {
     assert_eq!(
         paths,
         [
+            format!("PUT /team/cas/{}", blob.to_hex()),
             format!("PUT /team/cas/{}", out.to_hex()),
             format!("PUT /team/ac/{}", key.to_hex())
         ]
     );
-    assert_eq!(seen[0].body, b"an output");
-    assert_eq!(seen[1].body, format!("{}\n", out.to_hex()).as_bytes());
+    assert_eq!(seen[0].body, b"a long program");
+    assert_eq!(seen[1].body, b"an output naming the program");
+    assert_eq!(
+        seen[2].body,
+        format!("{}\n{}\n", out.to_hex(), blob.to_hex()).as_bytes()
+    );
+    assert_eq!(
+        ActionEntry::parse(&String::from_utf8_lossy(&seen[2].body)),
+        Some(entry)
+    );
     for s in &seen {
         assert!(s
             .headers
@@ -201,7 +212,13 @@ fn a_damaged_local_object_is_never_sent_whole_and_its_entry_never_sent() {
     let hex = out.to_hex();
     let path = dir.path().join("cas").join(&hex[..2]).join(hex.as_str());
     std::fs::write(&path, b"an output that will roT").unwrap();
-    assert!(remote.upload(&store, &blake3::hash(b"k"), &out).is_err());
+    assert!(remote
+        .upload(
+            &store,
+            &blake3::hash(b"k"),
+            &ActionEntry::new(out, Vec::new())
+        )
+        .is_err());
     assert!(
         log.lock().unwrap().is_empty(),
         "no complete request arrived"
@@ -215,7 +232,11 @@ fn a_refused_put_is_a_fault() {
     let (_d, store) = store();
     let out = store.put(b"x").unwrap();
     assert!(matches!(
-        remote.upload(&store, &blake3::hash(b"k"), &out),
+        remote.upload(
+            &store,
+            &blake3::hash(b"k"),
+            &ActionEntry::new(out, Vec::new())
+        ),
         Err(Fault::Status(403))
     ));
     let seen = log.lock().unwrap();

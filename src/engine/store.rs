@@ -4,7 +4,8 @@
 //! cache/
 //!   FORMAT                 cache-format version; a different one means "start afresh"
 //!   lock                   held (flock) for the whole of a build or gc
-//!   ac/ab/<key>            action cache: stage key → hex digest of its output
+//!   ac/ab/<key>            action cache: stage key → hex digest of its output, then of
+//!                          the blobs that output names (one per line)
 //!   cas/ab/<digest>        content-addressed objects: digest → bytes
 //!   explain/<p>/<t>/<s>    last parameters and inputs per stage, for `--explain`
 //! ```
@@ -24,7 +25,9 @@ use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
 /// Bumped when the meaning of keys or the encoding of artifacts changes (2: typed stage
-/// parameters, the crate version in the keys of stages whose output prints it).
+/// parameters, the crate version in the keys of stages whose output prints it). Not for
+/// the blob lines of action entries: a one-line entry reads as before, and only stage
+/// versions bumped with blobs write more lines.
 pub const CACHE_FORMAT: u32 = 2;
 
 /// A blake3 digest (hex via `to_hex` / `from_hex`).
@@ -48,6 +51,56 @@ pub enum Check {
     Missing,
     /// The bytes did not hash to the object's name; the object was removed.
     Corrupt,
+}
+
+/// What re-hashing an action entry's objects found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EntryCheck {
+    Intact,
+    Missing,
+    /// This object (the output or one of its blobs) was corrupt and has been removed.
+    Corrupt(Digest),
+}
+
+/// An action-cache entry: the digest of a stage's output object and of the blobs that
+/// output names (large files the stage streamed into the store, see `engine::blob`). A
+/// hit needs every one of them intact. As text (locally and on the remote): one hex
+/// digest per line, the output first, then the blobs sorted.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ActionEntry {
+    pub output: Digest,
+    pub blobs: Vec<Digest>,
+}
+
+impl ActionEntry {
+    /// An entry; the blobs are sorted and deduplicated (their order carries nothing).
+    pub fn new(output: Digest, mut blobs: Vec<Digest>) -> Self {
+        blobs.sort_by(|a, b| a.as_bytes().cmp(b.as_bytes()));
+        blobs.dedup();
+        ActionEntry { output, blobs }
+    }
+
+    /// The blobs first, then the output: the order objects are uploaded in, so a reader
+    /// that finds the output finds its blobs.
+    pub fn objects(&self) -> impl Iterator<Item = &Digest> {
+        self.blobs.iter().chain(std::iter::once(&self.output))
+    }
+
+    pub fn to_text(&self) -> String {
+        let mut s = format!("{}\n", self.output.to_hex());
+        for b in &self.blobs {
+            s.push_str(&format!("{}\n", b.to_hex()));
+        }
+        s
+    }
+
+    /// Parse an entry; `None` unless every line is a digest (at least the output).
+    pub fn parse(text: &str) -> Option<Self> {
+        let mut lines = text.lines().map(|l| Digest::from_hex(l.trim()).ok());
+        let output = lines.next()??;
+        let blobs = lines.collect::<Option<Vec<_>>>()?;
+        Some(ActionEntry::new(output, blobs))
+    }
 }
 
 /// What storing a downloaded object did.
@@ -164,10 +217,13 @@ impl Store {
                 .is_some_and(|n| Digest::from_hex(n).is_ok());
             match fs::read_to_string(p)
                 .ok()
-                .and_then(|s| Digest::from_hex(s.trim()).ok())
+                .and_then(|s| ActionEntry::parse(&s))
             {
-                Some(out) if key_ok => {
-                    if !self.sharded("cas", &out.to_hex()).exists() {
+                Some(entry) if key_ok => {
+                    if !entry
+                        .objects()
+                        .all(|d| self.sharded("cas", &d.to_hex()).exists())
+                    {
                         // gc removes objects and leaves their entries: a miss, not damage.
                         r.dangling_actions += 1;
                     }
@@ -224,12 +280,30 @@ impl Store {
         &self,
         write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
     ) -> Result<Digest, StoreError> {
+        let dir = self.root.join("cas");
+        match self.put_stream(write)? {
+            Ok((digest, _, ())) => Ok(digest),
+            Err(e) => Err(io_err(&dir)(e)),
+        }
+    }
+
+    /// [`Store::put_with`] for a writer that also returns a value or fails with its own
+    /// error (a stage writing a blob): the digest, the length and the value. When `write`
+    /// fails, its temporary file is deleted and nothing becomes visible under any name;
+    /// a process killed mid-write leaves only a `.tmp-` file, which no reader looks at.
+    pub fn put_stream<T, E>(
+        &self,
+        write: impl FnOnce(&mut dyn Write) -> Result<T, E>,
+    ) -> Result<Result<(Digest, u64, T), E>, StoreError> {
         let (tmp, mut sink) = self.incoming()?;
         let dir = self.root.join("cas");
-        write(&mut sink).map_err(io_err(&dir))?;
-        let (digest, _) = finish(sink).map_err(io_err(&dir))?;
+        let value = match write(&mut sink) {
+            Ok(v) => v,
+            Err(e) => return Ok(Err(e)),
+        };
+        let (digest, len) = finish(sink).map_err(io_err(&dir))?;
         self.commit(tmp, &digest)?;
-        Ok(digest)
+        Ok(Ok((digest, len, value)))
     }
 
     /// Store the object read from `source` (a download) only if its bytes hash to
@@ -344,17 +418,31 @@ impl Store {
         Ok(Read_::Hit(bytes))
     }
 
-    /// The output digest recorded for a stage key.
-    pub fn action(&self, key: &Digest) -> Option<Digest> {
+    /// The action entry recorded for a stage key (`None` when missing or malformed).
+    pub fn action(&self, key: &Digest) -> Option<ActionEntry> {
         let path = self.sharded("ac", &key.to_hex());
         fs::read_to_string(path)
             .ok()
-            .and_then(|s| Digest::from_hex(s.trim()).ok())
+            .and_then(|s| ActionEntry::parse(&s))
     }
 
-    pub fn set_action(&self, key: &Digest, output: &Digest) -> Result<(), StoreError> {
+    pub fn set_action(&self, key: &Digest, entry: &ActionEntry) -> Result<(), StoreError> {
         let path = self.sharded("ac", &key.to_hex());
-        self.write_atomic(&path, format!("{}\n", output.to_hex()).as_bytes())
+        self.write_atomic(&path, entry.to_text().as_bytes())
+    }
+
+    /// Re-hash an action entry's output object and every blob it names. The first object
+    /// that is not intact decides: a corrupt one (removed) is reported, a missing one is
+    /// a plain miss.
+    pub fn check_entry(&self, entry: &ActionEntry) -> Result<EntryCheck, StoreError> {
+        for d in entry.objects() {
+            match self.check(d)? {
+                Check::Intact { .. } => {}
+                Check::Missing => return Ok(EntryCheck::Missing),
+                Check::Corrupt => return Ok(EntryCheck::Corrupt(*d)),
+            }
+        }
+        Ok(EntryCheck::Intact)
     }
 
     /// Path of the explain record of a stage.
@@ -556,6 +644,12 @@ fn walk(dir: &Path, f: &mut dyn FnMut(&Path, &fs::Metadata)) {
     }
 }
 
+/// Every object file under `dir` (temporary files excluded), for tests.
+#[cfg(test)]
+pub(crate) fn tests_walk(dir: &Path, out: &mut Vec<PathBuf>) {
+    walk(dir, &mut |p, _| out.push(p.to_path_buf()));
+}
+
 fn dir_usage(dir: &Path) -> (u64, u64) {
     let (mut n, mut b) = (0, 0);
     walk(dir, &mut |_, m| {
@@ -690,7 +784,10 @@ mod tests {
         let (store, _lock) = Store::open_locked(dir.path(), || {}).unwrap();
         let d = store.put(b"object").unwrap();
         store
-            .set_action(&Digest::from_bytes([7u8; 32]), &d)
+            .set_action(
+                &Digest::from_bytes([7u8; 32]),
+                &ActionEntry::new(d, Vec::new()),
+            )
             .unwrap();
         assert!(store.verify().is_clean());
         assert_eq!((store.verify().objects, store.verify().actions), (1, 1));

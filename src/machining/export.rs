@@ -1,6 +1,8 @@
 //! Exports of the designed surface: a closed binary STL (for CAM packages and slicers) and a
 //! 16-bit gray PNG height map (for image-to-gcode style tools).
 
+use std::io::Write;
+
 use glam::DVec3;
 
 use super::{invalid, MachiningError};
@@ -8,19 +10,20 @@ use crate::types::{FacetField, HeightRaster};
 
 type V3 = [f64; 3];
 
-/// Triangle collector that orients each triangle towards a wanted outward direction.
-struct Mesh {
-    tris: Vec<[V3; 3]>,
+/// Triangle emitter that orients each triangle towards a wanted outward direction and
+/// hands it on (to a counter or a writer: the triangles are never collected).
+struct Mesh<'a> {
+    emit: &'a mut dyn FnMut([V3; 3]),
 }
 
-impl Mesh {
+impl Mesh<'_> {
     fn tri(&mut self, a: V3, b: V3, c: V3, out: V3) {
         let (a3, b3, c3) = (DVec3::from(a), DVec3::from(b), DVec3::from(c));
         let d = (b3 - a3).cross(c3 - a3).dot(DVec3::from(out));
         if d > 0.0 {
-            self.tris.push([a, b, c]);
+            (self.emit)([a, b, c]);
         } else if d < 0.0 {
-            self.tris.push([a, c, b]);
+            (self.emit)([a, c, b]);
         }
     }
 
@@ -63,6 +66,69 @@ impl Mesh {
 /// also becomes a vertex of both facets. Facets are fanned from their centres, so no
 /// triangle is degenerate. Deterministic bytes.
 pub fn stl(facets: &FacetField) -> Result<Vec<u8>, MachiningError> {
+    let mut out = Vec::new();
+    write_stl(facets, &mut out)?;
+    Ok(out)
+}
+
+/// [`stl`] streamed to `out`. The header holds the triangle count, so the mesh is generated
+/// twice, once to count and once to write; neither pass keeps the triangles, so memory is
+/// the facets' corner lists, not the file. Returns the number of triangles.
+pub fn write_stl(facets: &FacetField, out: &mut dyn Write) -> Result<u32, MachiningError> {
+    let mut count: u64 = 0;
+    stl_triangles(facets, &mut |_| count += 1)?;
+    let n =
+        u32::try_from(count).map_err(|_| invalid("facet field", "too many triangles for STL"))?;
+    let mut head = [b' '; 80];
+    let title = b"glint facet tile (mm)";
+    head[..title.len()].copy_from_slice(title);
+    let io = |e: std::io::Error| MachiningError::Io(e.to_string());
+    out.write_all(&head).map_err(io)?;
+    out.write_all(&n.to_le_bytes()).map_err(io)?;
+    let mut failed = None;
+    let mut record = Vec::with_capacity(50);
+    stl_triangles(facets, &mut |t| {
+        if failed.is_none() {
+            record.clear();
+            stl_record(&t, &mut record);
+            failed = out.write_all(&record).err();
+        }
+    })?;
+    match failed {
+        Some(e) => Err(io(e)),
+        None => Ok(n),
+    }
+}
+
+/// One binary STL record: the unit normal from the f32 vertices, the vertices, no
+/// attributes.
+fn stl_record(t: &[V3; 3], out: &mut Vec<u8>) {
+    let v: Vec<[f32; 3]> = t
+        .iter()
+        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+        .collect();
+    let e1 = [v[1][0] - v[0][0], v[1][1] - v[0][1], v[1][2] - v[0][2]];
+    let e2 = [v[2][0] - v[0][0], v[2][1] - v[0][1], v[2][2] - v[0][2]];
+    let nn = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let l = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]).sqrt();
+    for c in nn {
+        let c = if l > 0.0 { c / l } else { 0.0 };
+        out.extend_from_slice(&c.to_le_bytes());
+    }
+    for p in &v {
+        for c in p {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    out.extend_from_slice(&0u16.to_le_bytes());
+}
+
+/// Every triangle of the closed tile solid, in file order.
+fn stl_triangles(facets: &FacetField, emit: &mut dyn FnMut([V3; 3])) -> Result<(), MachiningError> {
     super::check_facets(facets)?;
     let (w, h, s) = (facets.w, facets.h, facets.facet_size_mm);
     let top = facets.top_mm();
@@ -99,7 +165,7 @@ pub fn stl(facets: &FacetField) -> Result<Vec<u8>, MachiningError> {
             .map(|&z| pt(a, b, z))
             .collect()
     };
-    let mut mesh = Mesh { tris: Vec::new() };
+    let mut mesh = Mesh { emit };
     // Walls: edge from corner P to corner Q; facet A on the low side (−x / −y), B on the
     // high side; `n` is the unit normal pointing from A to B. Returns the crossing point.
     let wall = |mesh: &mut Mesh,
@@ -200,40 +266,7 @@ pub fn stl(facets: &FacetField) -> Result<Vec<u8>, MachiningError> {
     }
     let c = [w as f64 * s / 2.0, h as f64 * s / 2.0, zb];
     mesh.fan(c, &ring, true, [0.0, 0.0, -1.0]);
-
-    let n = u32::try_from(mesh.tris.len())
-        .map_err(|_| invalid("facet field", "too many triangles for STL"))?;
-    let mut out = Vec::with_capacity(84 + 50 * mesh.tris.len());
-    let mut head = [b' '; 80];
-    let title = b"glint facet tile (mm)";
-    head[..title.len()].copy_from_slice(title);
-    out.extend_from_slice(&head);
-    out.extend_from_slice(&n.to_le_bytes());
-    for t in &mesh.tris {
-        let v: Vec<[f32; 3]> = t
-            .iter()
-            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-            .collect();
-        let e1 = [v[1][0] - v[0][0], v[1][1] - v[0][1], v[1][2] - v[0][2]];
-        let e2 = [v[2][0] - v[0][0], v[2][1] - v[0][1], v[2][2] - v[0][2]];
-        let nn = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let l = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]).sqrt();
-        for c in nn {
-            let c = if l > 0.0 { c / l } else { 0.0 };
-            out.extend_from_slice(&c.to_le_bytes());
-        }
-        for p in &v {
-            for c in p {
-                out.extend_from_slice(&c.to_le_bytes());
-            }
-        }
-        out.extend_from_slice(&0u16.to_le_bytes());
-    }
-    Ok(out)
+    Ok(())
 }
 
 /// 16-bit grayscale PNG of a height raster: black = lowest, white = highest, linear in z;
@@ -241,6 +274,18 @@ pub fn stl(facets: &FacetField) -> Result<Vec<u8>, MachiningError> {
 /// not stored in the PNG; take it from the raster. Deterministic bytes (fixed encoder
 /// settings).
 pub fn heightmap_png16(raster: &HeightRaster) -> Result<Vec<u8>, MachiningError> {
+    let mut out = Vec::new();
+    write_heightmap_png16(raster, &mut out)?;
+    Ok(out)
+}
+
+/// [`heightmap_png16`] written to `out`. The rows (2 bytes a point) are filtered and
+/// compressed by the `png` crate's one-shot encoder, as they always were, so the bytes stay
+/// the same; only the compressed image is streamed.
+pub fn write_heightmap_png16(
+    raster: &HeightRaster,
+    out: &mut dyn Write,
+) -> Result<(), MachiningError> {
     let (nx, ny) = (raster.nx, raster.ny);
     if nx == 0 || ny == 0 || raster.z_mm.len() != nx * ny {
         return Err(invalid(
@@ -273,9 +318,8 @@ pub fn heightmap_png16(raster: &HeightRaster) -> Result<Vec<u8>, MachiningError>
             data.extend_from_slice(&v.to_be_bytes());
         }
     }
-    let mut out = Vec::new();
     {
-        let mut enc = png::Encoder::new(&mut out, w32, h32);
+        let mut enc = png::Encoder::new(out, w32, h32);
         enc.set_color(png::ColorType::Grayscale);
         enc.set_depth(png::BitDepth::Sixteen);
         enc.set_compression(png::Compression::Default);
@@ -287,7 +331,7 @@ pub fn heightmap_png16(raster: &HeightRaster) -> Result<Vec<u8>, MachiningError>
         wr.finish()
             .map_err(|e| MachiningError::Encode(e.to_string()))?;
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]

@@ -198,7 +198,7 @@ pub enum MachiningError {
     /// A machine or tool limit would be violated; `limit` names it, the message has the values.
     #[error("{message}")]
     Safety { limit: String, message: String },
-    #[error("writing G-code failed: {0}")]
+    #[error("writing failed: {0}")]
     Io(String),
     #[error("encoding failed: {0}")]
     Encode(String),

@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::design::{arrange, integrate};
+use crate::engine::Blob;
 use crate::machining;
 use crate::types::{FacetField, SlopeField};
 use crate::verify;
@@ -29,20 +30,21 @@ pub struct Integrated {
     pub random_metrics: integrate::SurfaceMetrics,
 }
 
-/// Exports of the designed surface for other CAM tools.
+/// Exports of the designed surface for other CAM tools (the files are blobs in the store).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SurfaceOut {
     pub nx: usize,
     pub ny: usize,
     pub step_mm: [f64; 2],
-    pub stl: Vec<u8>,
-    pub height_png16: Vec<u8>,
+    pub stl: Blob,
+    pub height_png16: Blob,
 }
 
-/// The G-code program and its statistics.
+/// The G-code program (a blob in the store, streamed as it was written) and its
+/// statistics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GcodeOut {
-    pub gcode: Vec<u8>,
+    pub gcode: Blob,
     pub stats: machining::gcode::GcodeStats,
     /// Facets steeper than the tool's flank can cut.
     pub steep_facets: usize,
@@ -55,10 +57,10 @@ pub struct SimOut {
     pub fidelity: Option<verify::fidelity::Fidelity>,
 }
 
-/// Named files for the output folder, with the report's figure list.
+/// Named files for the output folder (blobs in the store), with the report's figure list.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Files {
-    pub files: Vec<(String, Vec<u8>)>,
+    pub files: Vec<(String, Blob)>,
     pub figures: Vec<crate::report::Figure>,
     /// Value ranges of the images (for captions), by file name.
     pub ranges: BTreeMap<String, [f64; 2]>,
@@ -68,7 +70,8 @@ pub struct Files {
 /// human output (stored with the report, so a fresh build warns again).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ReportOut {
-    pub files: Vec<(String, Vec<u8>)>,
+    /// report.json, report.html and the tool-blind figure, as blobs in the store.
+    pub files: Vec<(String, Blob)>,
     pub figures: BTreeMap<String, f64>,
     pub warnings: Vec<String>,
 }

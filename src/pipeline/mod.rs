@@ -15,23 +15,25 @@ pub mod context;
 pub mod crosscheck;
 pub mod panel;
 pub mod stages;
+#[cfg(test)]
+mod streaming_tests;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
-use crate::engine::{Artifact, Engine, Event, Node, Sink, Stage, Status, Store, TileFailure};
+use crate::engine::{Artifact, Blob, Engine, Event, Node, Sink, Stage, Status, Store, TileFailure};
 use crate::project::{Project, Tile};
 
 pub use context::{FromTile, TileContext};
 pub use crosscheck::export_sim;
 pub use stages::*;
 
-/// A built tile: the files of its output folder, figures for status lines and warnings
-/// for the human output.
+/// A built tile: the files of its output folder (blobs in the store, copied out by
+/// `build::materialise`), figures for status lines and warnings for the human output.
 pub struct TileProducts {
-    pub files: Vec<(String, Arc<Vec<u8>>)>,
+    pub files: Vec<(String, Blob)>,
     pub figures: BTreeMap<String, f64>,
     pub warnings: Vec<String>,
     /// What the panel's program and preview take from the tile, when `[panel]` places it.
@@ -345,25 +347,16 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         tool_blind: &tool_blind,
     })?;
 
-    let mut files: Vec<(String, Arc<Vec<u8>>)> = Vec::new();
-    files.push((
-        format!("{t}.gcode"),
-        Arc::new(value(t, &toolpath)?.gcode.clone()),
-    ));
-    files.push((format!("{t}.glb"), value(t, &preview)?));
     let surface_v = value(t, &surface)?;
-    files.push((format!("{t}.stl"), Arc::new(surface_v.stl.clone())));
-    files.push((
-        format!("{t}-height.png"),
-        Arc::new(surface_v.height_png16.clone()),
-    ));
-    for (name, bytes) in &value(t, &images)?.files {
-        files.push((name.clone(), Arc::new(bytes.clone())));
-    }
     let report_v = value(t, &report)?;
-    for (name, bytes) in &report_v.files {
-        files.push((name.clone(), Arc::new(bytes.clone())));
-    }
+    let mut files: Vec<(String, Blob)> = vec![
+        (format!("{t}.gcode"), value(t, &toolpath)?.gcode),
+        (format!("{t}.glb"), *value(t, &preview)?),
+        (format!("{t}.stl"), surface_v.stl),
+        (format!("{t}-height.png"), surface_v.height_png16),
+    ];
+    files.extend(value(t, &images)?.files.iter().cloned());
+    files.extend(report_v.files.iter().cloned());
     files.sort_by(|a, b| a.0.cmp(&b.0));
     let placed = cx
         .project

@@ -41,6 +41,9 @@ pub enum PreviewError {
     /// The glTF document could not be built or serialised.
     #[error("glTF encoding failed: {0}")]
     Gltf(String),
+    /// The writer a file was streamed to failed (a full disk).
+    #[error("writing failed: {0}")]
+    Io(String),
 }
 
 /// Largest image side we agree to draw: keeps a typo in a pixel size from allocating GiBs.

@@ -52,20 +52,24 @@ inputs! {
 
 impl Stage for SurfaceStage {
     const NAME: &'static str = "surface";
-    const VERSION: u32 = 1;
+    // 2: the STL and PNG are blobs streamed into the store (issue 14), same bytes.
+    const VERSION: u32 = 2;
     type Params = SurfaceParams;
     type Inputs<'a> = SurfaceIn<'a>;
     type Output = SurfaceOut;
-    fn run(p: &SurfaceParams, i: &SurfaceIn, _: &StageCtx) -> Result<Self::Output, StageError> {
+    fn run(p: &SurfaceParams, i: &SurfaceIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let f = &i.integrate.value()?.facets;
         let step = *p.step_along * p.units.mm();
         let raster = machining::surface::surface_raster(f, step, *p.repeat).map_err(failed)?;
+        let (stl, _) = ctx.blob(|w| machining::export::write_stl(f, w).map_err(failed))?;
+        let (height_png16, ()) =
+            ctx.blob(|w| machining::export::write_heightmap_png16(&raster, w).map_err(failed))?;
         Ok(SurfaceOut {
             nx: raster.nx,
             ny: raster.ny,
             step_mm: [raster.dx_mm, raster.dy_mm],
-            stl: machining::export::stl(f).map_err(failed)?,
-            height_png16: machining::export::heightmap_png16(&raster).map_err(failed)?,
+            stl,
+            height_png16,
         })
     }
 }
@@ -276,24 +280,20 @@ inputs! {
 
 impl Stage for ToolpathStage {
     const NAME: &'static str = "toolpath";
-    const VERSION: u32 = 3;
+    // 4: the program is a blob streamed into the store (issue 14), same bytes.
+    const VERSION: u32 = 4;
     type Params = ToolpathParams;
     type Inputs<'a> = ToolpathIn<'a>;
     type Output = GcodeOut;
-    fn run(p: &ToolpathParams, i: &ToolpathIn, _: &StageCtx) -> Result<Self::Output, StageError> {
+    fn run(p: &ToolpathParams, i: &ToolpathIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let tp = i.dropcutter.value()?;
         let f = &i.integrate.value()?.facets;
         let tool = p.tool.to_tool(p.units.mm());
-        let mut gcode = Vec::new();
-        let stats = machining::gcode::write_gcode(
-            &tp,
-            f,
-            &tool,
-            &p.gcode_params(),
-            &p.limits(),
-            &mut gcode,
-        )
-        .map_err(|e| failed(format!("{e} (no G-code written)")))?;
+        // Streamed into the store as it is written: the program never exists whole here.
+        let (gcode, stats) = ctx.blob(|mut w| {
+            machining::gcode::write_gcode(&tp, f, &tool, &p.gcode_params(), &p.limits(), &mut w)
+                .map_err(|e| failed(format!("{e} (no G-code written)")))
+        })?;
         Ok(GcodeOut {
             gcode,
             stats,

@@ -4,7 +4,8 @@ use serde::Serialize;
 
 use super::captions::{self, Caption};
 use super::failed;
-use crate::engine::{Stage, StageCtx, StageError};
+use crate::engine::blob::BlobSink;
+use crate::engine::{Blob, Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::Files;
 use crate::pipeline::context::{FromTile, TileContext};
@@ -52,11 +53,12 @@ inputs! {
 
 impl Stage for PreviewStage {
     const NAME: &'static str = "preview";
-    const VERSION: u32 = 1;
+    // 2: the .glb is a blob in the store (issue 14), same bytes.
+    const VERSION: u32 = 2;
     type Params = PreviewParams;
     type Inputs<'a> = PreviewIn<'a>;
-    type Output = Vec<u8>;
-    fn run(p: &PreviewParams, i: &PreviewIn, _: &StageCtx) -> Result<Self::Output, StageError> {
+    type Output = Blob;
+    fn run(p: &PreviewParams, i: &PreviewIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let f = &i.integrate.value()?.facets;
         let milled = i.milled.value()?;
         let finish = Finish {
@@ -68,7 +70,9 @@ impl Stage for PreviewStage {
             base_thickness_mm: Some(1.0),
             generator: format!("glint {}", *p.glint_version),
         };
-        glb::glb(f, &finish, Some(&milled), &opts).map_err(failed)
+        let (glb, ()) =
+            ctx.blob(|w| glb::glb_to(f, &finish, Some(&milled), &opts, w).map_err(failed))?;
+        Ok(glb)
     }
 }
 
@@ -90,7 +94,13 @@ inputs! {
     }
 }
 
-impl Files {
+/// The figures as they are drawn: each file goes into the store as soon as it is made.
+struct Figures<'a> {
+    files: Files,
+    blobs: &'a BlobSink<'a>,
+}
+
+impl Figures<'_> {
     fn add(
         &mut self,
         c: Caption,
@@ -102,9 +112,10 @@ impl Files {
         let caption = c
             .text
             .replace("{range}", &format!("{:.3} to {:.3}", png.min, png.max));
-        self.ranges.insert(c.file.clone(), [png.min, png.max]);
-        self.files.push((c.file.clone(), png.png));
-        self.figures.push(crate::report::Figure {
+        self.files.ranges.insert(c.file.clone(), [png.min, png.max]);
+        let blob = self.blobs.bytes(&png.png)?;
+        self.files.files.push((c.file.clone(), blob));
+        self.files.figures.push(crate::report::Figure {
             file: c.file,
             title: c.title,
             caption,
@@ -120,9 +131,10 @@ impl Files {
         svg: Result<(String, [f64; 2]), crate::preview::PreviewError>,
     ) -> Result<(), StageError> {
         let (svg, range) = svg.map_err(failed)?;
-        self.ranges.insert(c.file.clone(), range);
-        self.files.push((c.file.clone(), svg.into_bytes()));
-        self.figures.push(crate::report::Figure {
+        self.files.ranges.insert(c.file.clone(), range);
+        let blob = self.blobs.bytes(svg.as_bytes())?;
+        self.files.files.push((c.file.clone(), blob));
+        self.files.figures.push(crate::report::Figure {
             file: c.file,
             title: c.title,
             caption: c.text,
@@ -218,12 +230,16 @@ impl Stage for ImagesStage {
     // 4: the energy trace is energy.svg, numbered axes and the temperature (issue 17).
     // 5: the height reliefs lose their unnumbered colour strip; the page numbers their
     // axes in mm and their colour bar, and the wall image's axes (issue 17).
-    const VERSION: u32 = 5;
+    // 6: the figures are blobs in the store (issue 14), same bytes.
+    const VERSION: u32 = 6;
     type Params = ();
     type Inputs<'a> = ImagesIn<'a>;
     type Output = Files;
-    fn run(_: &(), i: &ImagesIn, _: &StageCtx) -> Result<Self::Output, StageError> {
-        let mut out = Files::default();
+    fn run(_: &(), i: &ImagesIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
+        let mut out = Figures {
+            files: Files::default(),
+            blobs: ctx.blobs,
+        };
         let target = i.target.value()?;
         let deconv = i.deconvolve.value()?;
         let rec = i.recenter.value()?;
@@ -312,6 +328,6 @@ impl Stage for ImagesStage {
                 )?;
             }
         }
-        Ok(out)
+        Ok(out.files)
     }
 }

@@ -101,22 +101,27 @@ impl Stage for ReportStage {
     const NAME: &'static str = "report";
     // 4: the tool-aware comparison (issue 12); 5: figures framed by numbered axes and
     // colour bars (issue 17); 6: the relightable WebGL view, with the facet field embedded
-    // (issue 17).
-    const VERSION: u32 = 6;
+    // (issue 17); 7: the files are blobs in the store (issue 14), same bytes.
+    const VERSION: u32 = 7;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;
-    fn run(p: &ReportParams, i: &ReportIn, _: &StageCtx) -> Result<Self::Output, StageError> {
+    fn run(p: &ReportParams, i: &ReportIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let report = tile_report(p, i)?;
         let images = i.images.value()?;
         let html = crate::report::tile_html(&report, &images.figures, &p.excerpt);
         let mut files = vec![
-            ("report.json".into(), report.to_json().into_bytes()),
-            ("report.html".into(), html.into_bytes()),
+            (
+                "report.json".into(),
+                ctx.blobs.bytes(report.to_json().as_bytes())?,
+            ),
+            ("report.html".into(), ctx.blobs.bytes(html.as_bytes())?),
         ];
         if *p.tool_aware {
             if let Some(png) = &i.tool_blind.value()?.milled_png {
-                files.push((tool_blind::BLIND_MILLED_PNG.to_string(), png.clone()));
+                // Its own copy: an output names only blobs its run wrote (`engine::blob`).
+                let blob = ctx.blobs.bytes(png)?;
+                files.push((tool_blind::BLIND_MILLED_PNG.to_string(), blob));
             }
         }
         Ok(ReportOut {

@@ -20,6 +20,7 @@ use json::validation::USize64;
 use mesh::{raster_mesh, tile_mesh, validate_facets, validate_raster, MeshBuf};
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
+use std::io::Write;
 
 pub use panel::{panel_glb, PanelTile};
 
@@ -208,6 +209,22 @@ pub fn glb(
     milled: Option<&HeightRaster>,
     opts: &GlbOptions,
 ) -> Result<Vec<u8>, PreviewError> {
+    let mut out = Vec::new();
+    glb_to(facets, material, milled, opts, &mut out)?;
+    Ok(out)
+}
+
+/// [`glb`] written to `out`: the container's header needs both chunks' lengths, so the
+/// JSON and the binary chunk are built first (the binary chunk is bounded: one tile's
+/// facets and the as-milled raster decimated to [`MILLED_MAX_GRID`] a side), then
+/// written out without being copied into one whole file.
+pub fn glb_to(
+    facets: &FacetField,
+    material: &Finish,
+    milled: Option<&HeightRaster>,
+    opts: &GlbOptions,
+    out: &mut dyn Write,
+) -> Result<(), PreviewError> {
     validate_facets(facets)?;
     let [tn, tm] = opts.tiling;
     let tiles = tn.checked_mul(tm).unwrap_or(0);
@@ -326,12 +343,23 @@ pub fn glb(
         }
     }
     let json_bytes = serde_json::to_vec(&doc).map_err(|e| PreviewError::Gltf(e.to_string()))?;
-    write_glb(json_bytes, bin)
+    write_glb_to(json_bytes, bin, out)
+}
+
+/// [`write_glb_to`] into a new buffer.
+fn write_glb(json_bytes: Vec<u8>, bin: Vec<u8>) -> Result<Vec<u8>, PreviewError> {
+    let mut out = Vec::new();
+    write_glb_to(json_bytes, bin, &mut out)?;
+    Ok(out)
 }
 
 /// GLB container (glTF 2.0 spec §4.4): 12-byte header, JSON chunk padded with spaces, BIN
 /// chunk padded with zeros, every chunk 4-byte aligned.
-fn write_glb(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, PreviewError> {
+fn write_glb_to(
+    mut json_bytes: Vec<u8>,
+    mut bin: Vec<u8>,
+    out: &mut dyn Write,
+) -> Result<(), PreviewError> {
     while json_bytes.len() & 3 != 0 {
         json_bytes.push(b' ');
     }
@@ -341,19 +369,23 @@ fn write_glb(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, Previ
     let total = 12 + 8 + json_bytes.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
     let total32 = u32::try_from(total)
         .map_err(|_| PreviewError::Gltf(format!("{total} bytes exceed the GLB limit")))?;
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&total32.to_le_bytes());
-    out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
-    out.extend_from_slice(&0x4E4F_534Au32.to_le_bytes());
-    out.extend_from_slice(&json_bytes);
-    if !bin.is_empty() {
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
-        out.extend_from_slice(&bin);
-    }
-    Ok(out)
+    let mut head = Vec::with_capacity(20);
+    head.extend_from_slice(b"glTF");
+    head.extend_from_slice(&2u32.to_le_bytes());
+    head.extend_from_slice(&total32.to_le_bytes());
+    head.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
+    head.extend_from_slice(&0x4E4F_534Au32.to_le_bytes());
+    let write = |out: &mut dyn Write| -> std::io::Result<()> {
+        out.write_all(&head)?;
+        out.write_all(&json_bytes)?;
+        if !bin.is_empty() {
+            out.write_all(&(bin.len() as u32).to_le_bytes())?;
+            out.write_all(&0x004E_4942u32.to_le_bytes())?;
+            out.write_all(&bin)?;
+        }
+        Ok(())
+    };
+    write(out).map_err(|e| PreviewError::Io(e.to_string()))
 }
 
 #[cfg(test)]

@@ -44,9 +44,15 @@ fn a_second_local_cache_downloads_every_stage_of_the_spiral_and_builds_none() {
     let stages = stage_events(&first).len();
     assert!(stages >= 15, "every stage of the spiral: {stages}");
     assert_eq!(first.finished()["built"], stages);
-    // Each built stage uploaded its object and its action entry.
+    // Each built stage uploaded its object, the blobs it names and its action entry.
     assert_eq!(server.objects("ac").len(), stages);
-    assert_eq!(server.requests("PUT"), 2 * stages);
+    let blobs: usize = server
+        .objects("ac")
+        .values()
+        .map(|entry| String::from_utf8_lossy(entry).lines().count() - 1)
+        .sum();
+    assert!(blobs >= 4, "G-code, STL, height PNG and .glb at least: {blobs}");
+    assert_eq!(server.requests("PUT"), 2 * stages + blobs);
 
     let pb = b.copy_example("spiral");
     let second = build_with(&pb, &server.url, &[]);
@@ -66,7 +72,11 @@ fn a_second_local_cache_downloads_every_stage_of_the_spiral_and_builds_none() {
         (done["built"].as_u64(), done["remote"].as_u64()),
         (Some(0), Some(stages as u64))
     );
-    assert_eq!(server.requests("PUT"), 2 * stages, "a hit uploads nothing");
+    assert_eq!(
+        server.requests("PUT"),
+        2 * stages + blobs,
+        "a hit uploads nothing"
+    );
     let (ta, tb) = (tree(&a.out("spiral")), tree(&b.out("spiral")));
     assert!(ta.len() > 5);
     assert!(

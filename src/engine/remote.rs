@@ -67,8 +67,9 @@ pub enum ConfigError {
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
 /// Bound on connecting, whatever the total.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
-/// An action entry is 64 hex digits and a newline; anything much longer is not one.
-const MAX_ACTION_BYTES: u64 = 256;
+/// An action entry is a line of 64 hex digits per object (the output and its blobs: the
+/// images stage names about twenty); anything this long is not one.
+const MAX_ACTION_BYTES: u64 = 64 * 1024;
 
 impl RemoteConfig {
     /// Check the URL and parse the header (`Name: value`).

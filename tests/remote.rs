@@ -51,7 +51,10 @@ fn a_second_local_cache_downloads_every_stage_of_the_spiral_and_builds_none() {
         .values()
         .map(|entry| String::from_utf8_lossy(entry).lines().count() - 1)
         .sum();
-    assert!(blobs >= 4, "G-code, STL, height PNG and .glb at least: {blobs}");
+    assert!(
+        blobs >= 4,
+        "G-code, STL, height PNG and .glb at least: {blobs}"
+    );
     assert_eq!(server.requests("PUT"), 2 * stages + blobs);
 
     let pb = b.copy_example("spiral");

@@ -203,8 +203,9 @@ impl Store {
         walk(&self.root.join("cas"), &mut |p, _| {
             r.objects += 1;
             let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            // Streamed: a blob (a whole G-code program) is never read into memory.
             let ok = Digest::from_hex(name)
-                .is_ok_and(|d| fs::read(p).is_ok_and(|b| blake3::hash(&b) == d));
+                .is_ok_and(|d| matches!(hash_file(p), Ok(Some((h, _))) if h == d));
             if !ok {
                 r.corrupt_objects.push(p.display().to_string());
             }

@@ -203,6 +203,21 @@ impl<S: Stage> Artifact<S> {
             .clone()
             .map_err(StageError::Failed)
     }
+
+    /// The same object, passed where an output of `T` (of the same type) is read: how an
+    /// iterated stage feeds its result back (the compensation loop's MFD is sampled like
+    /// the recentred one). Keys hash digests, so the reader's key still names this object.
+    pub fn standing_for<T: Stage<Output = S::Output>>(&self) -> Artifact<T> {
+        let value = OnceLock::new();
+        if let Some(v) = self.value.get() {
+            let _ = value.set(v.clone());
+        }
+        Artifact {
+            digest: self.digest,
+            value,
+            store: self.store.clone(),
+        }
+    }
 }
 
 /// Encode an artifact value canonically.

@@ -11,6 +11,7 @@
 //! deterministic, so thread count never changes bytes.
 
 pub mod artifacts;
+mod compensation_loop;
 pub mod context;
 pub mod crosscheck;
 pub mod panel;
@@ -55,6 +56,7 @@ pub const GRAPH: &[Node] = &[
     Node::of::<PreviewStage>(),
     Node::of::<SimulateStage>(),
     Node::of::<SimulateMilledStage>(),
+    Node::of::<CompensateStage>(),
     Node::of::<W1ToTargetStage>(),
     Node::of::<ToolBlindStage>(),
     Node::of::<ImagesStage>(),
@@ -205,80 +207,53 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
     let recenter = w.eval::<RecenterStage>(RecenterIn {
         deconvolve: &deconvolve,
     })?;
-    let sample = w.eval::<SampleStage>(SampleIn {
-        recenter: &recenter,
-    })?;
-    let arrange = w.eval::<ArrangeStage>(ArrangeIn { sample: &sample })?;
-    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
     let reference = w.eval::<ReferenceStage>(ReferenceIn {
         target: &target,
         deconvolve: &deconvolve,
         recenter: &recenter,
     })?;
-
-    type R<S> = Result<Artifact<S>, TileFailure>;
-    let (surface, (machining, simulate)): (
-        R<SurfaceStage>,
-        (Result<_, TileFailure>, R<SimulateStage>),
-    ) = rayon::join(
+    let first_sample = w.eval::<SampleStage>(SampleIn {
+        recenter: &recenter,
+    })?;
+    // Arrange → … → simulate-milled, compensated for the tool when tool-aware.
+    let d = cx.design();
+    let iterations = if d.tool_aware {
+        d.compensation.iterations
+    } else {
+        0
+    };
+    let compensated =
+        compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations)?;
+    let compensation_loop::Iteration {
+        sample: compensated_sample,
+        arrange,
+        integrate,
+        dropcutter,
+        toolpath,
+        milled,
+        simulate,
+        simulate_milled,
+    } = compensated.best;
+    let (surface, preview) = rayon::join(
         || {
             w.eval::<SurfaceStage>(SurfaceIn {
                 integrate: &integrate,
             })
         },
         || {
-            rayon::join(
-                || -> Result<_, TileFailure> {
-                    let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
-                        integrate: &integrate,
-                    })?;
-                    let (toolpath, milled_branch) = rayon::join(
-                        || {
-                            w.eval::<ToolpathStage>(ToolpathIn {
-                                dropcutter: &dropcutter,
-                                integrate: &integrate,
-                            })
-                        },
-                        || -> Result<_, TileFailure> {
-                            let milled = w.eval::<MilledStage>(MilledIn {
-                                dropcutter: &dropcutter,
-                            })?;
-                            let (preview, simulate_milled) = rayon::join(
-                                || {
-                                    w.eval::<PreviewStage>(PreviewIn {
-                                        integrate: &integrate,
-                                        milled: &milled,
-                                    })
-                                },
-                                || {
-                                    w.eval::<SimulateMilledStage>(SimulateMilledIn {
-                                        milled: &milled,
-                                        reference: &reference,
-                                    })
-                                },
-                            );
-                            Ok((milled, preview?, simulate_milled?))
-                        },
-                    );
-                    Ok((dropcutter, toolpath?, milled_branch?))
-                },
-                || {
-                    w.eval::<SimulateStage>(SimulateIn {
-                        integrate: &integrate,
-                        reference: &reference,
-                    })
-                },
-            )
+            w.eval::<PreviewStage>(PreviewIn {
+                integrate: &integrate,
+                milled: &milled,
+            })
         },
     );
-    let surface = surface?;
-    let (dropcutter, toolpath, (milled, preview, simulate_milled)) = machining?;
-    let simulate = simulate?;
+    let (surface, preview) = (surface?, preview?);
+    let sample = compensated_sample.as_ref().unwrap_or(&first_sample);
     let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
         target: &target,
         deconvolve: &deconvolve,
         recenter: &recenter,
-        sample: &sample,
+        sample,
         simulate: &simulate,
         simulate_milled: &simulate_milled,
     })?;
@@ -292,7 +267,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         };
         Some(tool_blind_chain(
             &wb,
-            (&target, &deconvolve, &recenter, &sample),
+            (&target, &deconvolve, &recenter, &first_sample),
             &reference,
         )?)
     } else {
@@ -321,7 +296,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         target: &target,
         deconvolve: &deconvolve,
         recenter: &recenter,
-        sample: &sample,
+        sample,
         arrange: &arrange,
         integrate: &integrate,
         milled: &milled,
@@ -329,21 +304,26 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate: &simulate,
         simulate_milled: &simulate_milled,
     })?;
-    let report = w.eval::<ReportStage>(ReportIn {
-        target: &target,
-        deconvolve: &deconvolve,
-        recenter: &recenter,
-        sample: &sample,
-        arrange: &arrange,
-        integrate: &integrate,
-        surface: &surface,
-        toolpath: &toolpath,
-        simulate: &simulate,
-        simulate_milled: &simulate_milled,
-        w1_to_target: &w1_to_target,
-        images: &images,
-        tool_blind: &tool_blind,
-    })?;
+    let mut report_params = ReportParams::from_tile(cx);
+    report_params.compensation.value = compensated.log;
+    let report = w.eval_with::<ReportStage>(
+        &report_params,
+        ReportIn {
+            target: &target,
+            deconvolve: &deconvolve,
+            recenter: &recenter,
+            sample,
+            arrange: &arrange,
+            integrate: &integrate,
+            surface: &surface,
+            toolpath: &toolpath,
+            simulate: &simulate,
+            simulate_milled: &simulate_milled,
+            w1_to_target: &w1_to_target,
+            images: &images,
+            tool_blind: &tool_blind,
+        },
+    )?;
 
     let mut files: Vec<(String, Arc<Vec<u8>>)> = Vec::new();
     files.push((

@@ -195,6 +195,38 @@ pub struct DesignSection {
     /// arrangement of the same samples, milled and simulated alike (`tool_aware.{on,off}`).
     #[serde(default = "d_true")]
     pub tool_aware: bool,
+    /// The outer loop that corrects what is sampled by what the as-milled surface reflects
+    /// (with `tool_aware` only).
+    #[serde(default)]
+    pub compensation: CompensationDef,
+}
+
+/// Compensation for what the tool leaves (issue 12): after the arrangement, the as-milled
+/// surface is simulated, the distribution that was sampled is corrected by the ratio of
+/// the target to what it reflected (a damped Lucy–Richardson step), and the design is
+/// sampled, arranged, integrated, milled and simulated again. The iteration whose
+/// as-milled exact W1 to the target is lowest is kept; the loop stops when an iteration
+/// does not improve on the best or after `iterations`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CompensationDef {
+    /// Corrected designs tried after the first (0 turns compensation off). Each costs an
+    /// arrangement, a drop-cutter run, an as-milled surface and its simulation.
+    #[serde(default = "d_compensation_iterations")]
+    #[schemars(range(min = 0, max = 20))]
+    pub iterations: u32,
+}
+
+fn d_compensation_iterations() -> u32 {
+    1
+}
+
+impl Default for CompensationDef {
+    fn default() -> Self {
+        CompensationDef {
+            iterations: d_compensation_iterations(),
+        }
+    }
 }
 
 fn d_true() -> bool {
@@ -216,6 +248,7 @@ impl Default for DesignSection {
             simulation: SimulationDef::default(),
             max_depth: None,
             tool_aware: true,
+            compensation: CompensationDef::default(),
         }
     }
 }

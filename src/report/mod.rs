@@ -206,6 +206,9 @@ pub fn tile_html(report: &TileReport, figures: &[Figure], excerpt: &str) -> Stri
     h.push_str("</table>\n");
 
     h.push_str(&tool_aware_html(&report.tool_aware));
+    if let Some(c) = &report.compensation {
+        h.push_str(&compensation_html(c));
+    }
 
     h.push_str("<h2>Stages</h2>\n<div class=\"figs\">\n");
     for f in figures {
@@ -275,6 +278,29 @@ pub fn index_html(name: &str, tiles: &[TileStatus]) -> String {
         ));
     }
     h.push_str("</table>\n</body></html>\n");
+    h
+}
+
+/// The compensation loop's iterations (issue 12): each one's as-milled figures, the kept
+/// one marked.
+fn compensation_html(c: &model::Compensation) -> String {
+    let mut h = format!(
+        "<h2>Compensation</h2>\n<p>{} corrected iteration(s) after the first; kept: iteration {} \
+         (by {}).</p>\n<table>\n<tr><th>iteration</th><th>as-milled exact W1 (°)</th>\
+         <th>as-milled central excess</th></tr>\n",
+        c.iterations_run,
+        c.chosen,
+        esc(&c.criterion)
+    );
+    for (k, s) in c.as_milled.iter().enumerate() {
+        let mark = if k as u32 == c.chosen { " (kept)" } else { "" };
+        h.push_str(&format!(
+            "<tr><td>{k}{mark}</td><td class=\"n\">{}</td><td class=\"n\">{}</td></tr>\n",
+            num(s.w1_exact_deg, 3),
+            num(s.central_excess, 5)
+        ));
+    }
+    h.push_str("</table>\n");
     h
 }
 

@@ -37,6 +37,11 @@ pub struct TileReport {
     pub fidelity: FidelityPair,
     /// Tool-aware against tool-blind arrangement of the same samples (issue 12).
     pub tool_aware: ToolAware,
+    /// The compensation loop (issue 12): the as-milled figures of every iteration it ran;
+    /// `null` when it did not run (`tool_aware = false`, `compensation.iterations = 0` or
+    /// no simulation).
+    #[schemars(required, extend("type" = ["object", "null"]))]
+    pub compensation: Option<Compensation>,
     /// The report's figures, beside report.json.
     pub images: Vec<Image>,
     /// The output digest of every stage the report was built from.
@@ -266,6 +271,30 @@ pub struct ToolAware {
     pub on: Option<Variant>,
     #[schemars(required, extend("type" = ["object", "null"]))]
     pub off: Option<Variant>,
+}
+
+/// What the compensation loop did: iteration 0 is the design before any correction, each
+/// later one sampled the previous kept iteration's distribution corrected by what its
+/// as-milled surface reflected.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Compensation {
+    /// What the iterations are compared by (lower is better).
+    pub criterion: String,
+    /// Corrected iterations run after iteration 0.
+    pub iterations_run: u32,
+    /// The iteration the tile's outputs come from.
+    pub chosen: u32,
+    /// Per iteration, from 0: its as-milled figures against the reference.
+    pub as_milled: Vec<CompensationStep>,
+}
+
+/// One compensation iteration's as-milled figures (the fields of `fidelity.milled`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CompensationStep {
+    pub w1_exact_deg: f64,
+    pub central_excess: f64,
 }
 
 /// One arrangement's result: the fidelity fields of `fidelity`, and what milling it costs.

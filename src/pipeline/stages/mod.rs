@@ -4,6 +4,7 @@
 //! input stages and the one pure function of the core it calls.
 
 mod captions;
+pub mod compensate;
 pub mod design;
 pub mod machining;
 pub mod outputs;
@@ -12,6 +13,7 @@ pub mod tool_blind;
 pub mod verify;
 pub mod w1_to_target;
 
+pub use compensate::*;
 pub use design::*;
 pub use machining::*;
 pub use outputs::*;

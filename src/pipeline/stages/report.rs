@@ -56,6 +56,11 @@ pub struct ReportParams {
     /// Whether the tile's own result is tool-aware (the comparison's "on").
     #[serde(flatten)]
     pub tool_aware: Sourced<bool>,
+    /// What the compensation loop measured and kept: decided by the pipeline from the
+    /// iterations' keyed `simulate-milled` figures (`pipeline::compensation_loop`), so the report
+    /// is keyed by it like by a setting.
+    #[serde(flatten)]
+    pub compensation: Sourced<Option<rm::Compensation>>,
 }
 
 impl FromTile for ReportParams {
@@ -75,9 +80,13 @@ impl FromTile for ReportParams {
             glint_version: cx.glint_version(),
             slope_limit_deg: cx.design_key("slope_limit_deg", |d| &d.slope_limit_deg),
             tool_aware: cx.design_key("tool_aware", |d| &d.tool_aware),
+            compensation: Sourced::new(COMPENSATION_KEY, None),
         }
     }
 }
+
+/// The report parameter's name for the compensation loop's log.
+pub const COMPENSATION_KEY: &str = "design.compensation (as-milled figures per iteration)";
 
 inputs! {
     pub struct ReportIn {
@@ -101,8 +110,8 @@ impl Stage for ReportStage {
     const NAME: &'static str = "report";
     // 4: the tool-aware comparison (issue 12); 5: figures framed by numbered axes and
     // colour bars (issue 17); 6: the relightable WebGL view, with the facet field embedded
-    // (issue 17).
-    const VERSION: u32 = 6;
+    // (issue 17). 7: the compensation loop's log (issue 12).
+    const VERSION: u32 = 7;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;
@@ -294,6 +303,7 @@ fn tile_report(p: &ReportParams, i: &ReportIn) -> Result<TileReport, StageError>
             on,
             off: Some(blind.variant.clone()),
         },
+        compensation: p.compensation.value.clone(),
         images: images
             .figures
             .iter()

@@ -1,0 +1,153 @@
+//! The compensation loop (issue 12, item 2): design, mill and simulate; correct what is
+//! sampled by what the as-milled surface reflected ([`CompensateStage`]); design again.
+//!
+//! Every step is a keyed stage, so the loop is incremental: a rebuild finds each
+//! iteration's `compensate`, `sample`, `arrange`, … `simulate-milled` in the cache and
+//! takes the same decisions from the same figures. The criterion is fixed: the as-milled
+//! exact W1 to the reference (the user's target moved rigidly by the recentring
+//! correction, never a distribution the loop produced). The loop keeps the best
+//! iteration and stops at the first one that does not improve on it, or after
+//! `[design] compensation.iterations`.
+
+use super::{TileFailure, Wire};
+use crate::engine::Artifact;
+use crate::pipeline::stages::*;
+use crate::report::model as rm;
+
+/// One iteration's artifacts: its samples (`None`: the recentred MFD's, which the caller
+/// holds) and everything the tile's outputs take after them.
+pub(super) struct Iteration {
+    pub sample: Option<Artifact<SampleStage>>,
+    pub arrange: Artifact<ArrangeStage>,
+    pub integrate: Artifact<IntegrateStage>,
+    pub dropcutter: Artifact<DropCutterStage>,
+    pub toolpath: Artifact<ToolpathStage>,
+    pub milled: Artifact<MilledStage>,
+    pub simulate: Artifact<SimulateStage>,
+    pub simulate_milled: Artifact<SimulateMilledStage>,
+}
+
+/// The kept iteration and the figures of every iteration that ran (`None` when the
+/// loop did not run: compensation off, or nothing simulated).
+pub(super) struct Compensated {
+    pub best: Iteration,
+    pub log: Option<rm::Compensation>,
+}
+
+/// Arrange `sample` and take it through integration, machining and both simulations: the
+/// machining branch and the designed surface's simulation side by side.
+fn iteration(
+    w: &Wire,
+    sample: Option<Artifact<SampleStage>>,
+    first: &Artifact<SampleStage>,
+    reference: &Artifact<ReferenceStage>,
+) -> Result<Iteration, TileFailure> {
+    let arrange = w.eval::<ArrangeStage>(ArrangeIn {
+        sample: sample.as_ref().unwrap_or(first),
+    })?;
+    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
+    let (machining, simulate) = rayon::join(
+        || -> Result<_, TileFailure> {
+            let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
+                integrate: &integrate,
+            })?;
+            let (toolpath, milled) = rayon::join(
+                || {
+                    w.eval::<ToolpathStage>(ToolpathIn {
+                        dropcutter: &dropcutter,
+                        integrate: &integrate,
+                    })
+                },
+                || -> Result<_, TileFailure> {
+                    let milled = w.eval::<MilledStage>(MilledIn {
+                        dropcutter: &dropcutter,
+                    })?;
+                    let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
+                        milled: &milled,
+                        reference,
+                    })?;
+                    Ok((milled, simulate_milled))
+                },
+            );
+            Ok((dropcutter, toolpath?, milled?))
+        },
+        || {
+            w.eval::<SimulateStage>(SimulateIn {
+                integrate: &integrate,
+                reference,
+            })
+        },
+    );
+    let (dropcutter, toolpath, (milled, simulate_milled)) = machining?;
+    Ok(Iteration {
+        sample,
+        arrange,
+        integrate,
+        dropcutter,
+        toolpath,
+        milled,
+        simulate: simulate?,
+        simulate_milled,
+    })
+}
+
+/// The as-milled figures of one iteration (`None` without a simulation).
+fn figures(w: &Wire, it: &Iteration) -> Result<Option<rm::CompensationStep>, TileFailure> {
+    let sim = super::value(&w.cx.tile.name, &it.simulate_milled)?;
+    Ok(sim.fidelity.as_ref().map(|f| rm::CompensationStep {
+        w1_exact_deg: f.w1_exact_deg,
+        central_excess: f.central_excess,
+    }))
+}
+
+/// Design from `first`, the recentred MFD's samples, and compensate up to `iterations`
+/// times.
+pub(super) fn design_loop(
+    w: &Wire,
+    recenter: &Artifact<RecenterStage>,
+    first: &Artifact<SampleStage>,
+    reference: &Artifact<ReferenceStage>,
+    iterations: u32,
+) -> Result<Compensated, TileFailure> {
+    let mut best = iteration(w, None, first, reference)?;
+    let start = match figures(w, &best)? {
+        Some(f) if iterations > 0 => f,
+        _ => return Ok(Compensated { best, log: None }),
+    };
+    let mut best_w1 = start.w1_exact_deg;
+    let mut log = rm::Compensation {
+        criterion: "as-milled w1_exact_deg to the reference".into(),
+        iterations_run: 0,
+        chosen: 0,
+        as_milled: vec![start],
+    };
+    // The distribution the kept iteration sampled.
+    let mut sampled: Artifact<RecenterStage> = recenter.standing_for();
+    for k in 1..=iterations {
+        let corrected = w.eval::<CompensateStage>(CompensateIn {
+            recenter: &sampled,
+            reference,
+            simulate_milled: &best.simulate_milled,
+        })?;
+        let corrected = corrected.standing_for::<RecenterStage>();
+        let sample = w.eval::<SampleStage>(SampleIn {
+            recenter: &corrected,
+        })?;
+        let next = iteration(w, Some(sample), first, reference)?;
+        let Some(f) = figures(w, &next)? else { break };
+        log.iterations_run = k;
+        let improved = f.w1_exact_deg < best_w1;
+        log.as_milled.push(f);
+        if !improved {
+            break;
+        }
+        best_w1 = log.as_milled[k as usize].w1_exact_deg;
+        log.chosen = k;
+        best = next;
+        sampled = corrected;
+    }
+    Ok(Compensated {
+        best,
+        log: Some(log),
+    })
+}

@@ -29,7 +29,7 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
     let c = &rep["compensation"];
     let steps = c["as_milled"].as_array().unwrap();
     let run = c["iterations_run"].as_u64().unwrap() as usize;
-    assert!(run >= 1 && run <= 3, "{c}");
+    assert!((1..=3).contains(&run), "{c}");
     assert_eq!(steps.len(), run + 1);
     let w1: Vec<f64> = steps
         .iter()

@@ -202,7 +202,7 @@ pub fn zero_mean_tilt(grid: &mut SlopeGrid) {
         }
         let (cpp, cpq, cqq) = (spp / s - mp * mp, spq / s - mp * mq, sqq / s - mq * mq);
         let det = cpp * cqq - cpq * cpq;
-        if !(det > 1e-18) {
+        if det.is_nan() || det <= 1e-18 {
             return;
         }
         a -= (cqq * mp - cpq * mq) / det;
@@ -340,7 +340,7 @@ mod tests {
         let f = correction_factors(&t, &t, &milled, &params);
         assert!(f.iter().all(|x| (0.5..=2.0).contains(x)), "{f:?}");
         // Both ends are reached: the centre (too bright) and the far support (too dark).
-        assert!(f.iter().any(|x| *x == 0.5) && f.iter().any(|x| *x == 2.0));
+        assert!(f.contains(&0.5) && f.contains(&2.0));
         let (mp, mq) = a.mean_slope();
         assert!(mp.hypot(mq) < 1e-9);
     }

@@ -222,8 +222,24 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
     } else {
         0
     };
-    let compensated =
-        compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations)?;
+    // The comparison's tool-blind chain needs only the first samples: beside the loop.
+    let blind_label = format!("{t}~tool-blind");
+    let (compensated, blind) = rayon::join(
+        || compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations),
+        || -> Result<_, TileFailure> {
+            if !d.tool_aware {
+                return Ok(None);
+            }
+            let wb = Wire {
+                engine,
+                cx,
+                label: &blind_label,
+            };
+            let design = (&target, &deconvolve, &recenter, &first_sample);
+            Ok(Some(tool_blind_chain(&wb, design, &reference)?))
+        },
+    );
+    let (compensated, blind) = (compensated?, blind?);
     let compensation_loop::Iteration {
         sample: compensated_sample,
         arrange,
@@ -258,21 +274,6 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate_milled: &simulate_milled,
     })?;
 
-    let blind_label = format!("{t}~tool-blind");
-    let blind = if cx.design().tool_aware {
-        let wb = Wire {
-            engine,
-            cx,
-            label: &blind_label,
-        };
-        Some(tool_blind_chain(
-            &wb,
-            (&target, &deconvolve, &recenter, &first_sample),
-            &reference,
-        )?)
-    } else {
-        None
-    };
     let tool_blind = w.eval::<ToolBlindStage>(match &blind {
         Some(b) => ToolBlindIn {
             arrange: &b.arrange,

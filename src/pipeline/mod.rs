@@ -222,24 +222,8 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
     } else {
         0
     };
-    // The comparison's tool-blind chain needs only the first samples: beside the loop.
-    let blind_label = format!("{t}~tool-blind");
-    let (compensated, blind) = rayon::join(
-        || compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations),
-        || -> Result<_, TileFailure> {
-            if !d.tool_aware {
-                return Ok(None);
-            }
-            let wb = Wire {
-                engine,
-                cx,
-                label: &blind_label,
-            };
-            let design = (&target, &deconvolve, &recenter, &first_sample);
-            Ok(Some(tool_blind_chain(&wb, design, &reference)?))
-        },
-    );
-    let (compensated, blind) = (compensated?, blind?);
+    let compensated =
+        compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations)?;
     let compensation_loop::Iteration {
         sample: compensated_sample,
         arrange,
@@ -274,6 +258,20 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate_milled: &simulate_milled,
     })?;
 
+    // The comparison's tool-blind chain, from the first samples (after the tile's own, so a
+    // failure is reported for the tile first).
+    let blind_label = format!("{t}~tool-blind");
+    let blind = if d.tool_aware {
+        let wb = Wire {
+            engine,
+            cx,
+            label: &blind_label,
+        };
+        let design = (&target, &deconvolve, &recenter, &first_sample);
+        Some(tool_blind_chain(&wb, design, &reference)?)
+    } else {
+        None
+    };
     let tool_blind = w.eval::<ToolBlindStage>(match &blind {
         Some(b) => ToolBlindIn {
             arrange: &b.arrange,

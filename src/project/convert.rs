@@ -122,6 +122,16 @@ impl ArrangementDef {
         }
     }
 
+    /// The schedule for [`Self::tool_aware_weights`]: its temperatures probed with the same
+    /// tool on the facets they were tuned on (`arrange::Schedule::temperature_tool`).
+    pub fn tool_aware_schedule(&self, tool: &Tool) -> arrange::Schedule {
+        let tuned = self.tool_aware_weights(tool, arrange::TEMPERATURE_FACET_MM);
+        arrange::Schedule {
+            temperature_tool: tuned.tool,
+            ..self.schedule()
+        }
+    }
+
     /// Annealing schedule: glint's defaults where the file sets nothing. The drift check
     /// costs milliseconds and puts a measured figure in report.json, so it is always on.
     pub fn schedule(&self) -> arrange::Schedule {
@@ -268,6 +278,19 @@ mod tests {
         );
         let a = ArrangementDef::default();
         assert_eq!(a.weights(), arrange::Weights::default());
+        // The tool-aware schedule probes its temperatures with the tool on 1.016 mm facets:
+        // the energy's own tool there, the same tool at 4× the tip width on 0.254 mm.
+        let tool = crate::types::Tool {
+            shape: crate::types::ToolShape::Cone {
+                included_angle_deg: 38.0,
+                tip_diameter_mm: 0.1,
+            },
+            flute_length_mm: 11.0,
+            max_radius_mm: 3.95,
+        };
+        let probe = a.tool_aware_schedule(&tool).temperature_tool;
+        assert_eq!(probe, a.tool_aware_weights(&tool, 1.016).tool);
+        assert_ne!(probe, a.tool_aware_weights(&tool, 0.254).tool);
         let s = a.schedule();
         assert_eq!(
             arrange::Schedule {

@@ -59,7 +59,18 @@ pub struct Schedule {
     /// Domes per side of the ordered start (1: the single dome; k: k×k smaller domes, each
     /// with a share of every slope, about 1/k as deep — how `max_depth` is met, issue 12).
     pub domes: u32,
+    /// The tool term the temperature scale is probed with, when the energy has one (`None`:
+    /// the energy's own). The temperatures were tuned on the spiral's 1.016 mm facets
+    /// ([`TEMPERATURE_FACET_MM`]); the energy itself must price the tool on the real facets,
+    /// but a V strip is the tip's width, a fixed count times tip/facet, so on 0.254 mm facets
+    /// it is 4× the share of the mean |ΔE| and a scale probed with it anneals C and V 4×
+    /// hotter (issue 14: 31 % more valleys at 300×300 for the same strips and mis-cut width).
+    /// The stage sets the same tool on [`TEMPERATURE_FACET_MM`] facets.
+    pub temperature_tool: Option<ToolTerm>,
 }
+
+/// The facet size the schedule's temperatures were tuned on (the 30×30 spiral, mm).
+pub const TEMPERATURE_FACET_MM: f64 = 1.016;
 
 impl Default for Schedule {
     fn default() -> Self {
@@ -72,6 +83,7 @@ impl Default for Schedule {
             neighbour_bias: 0.5,
             check_drift: false,
             domes: 1,
+            temperature_tool: None,
         }
     }
 }
@@ -293,13 +305,18 @@ fn anneal_once(
     let mut state = ArrangeState::new(field);
     let en = energies(&state.field, weights);
     let (mut e, mut v) = (en.e, en.v_count as i64);
-    // Temperature scale: mean |ΔE| of random swaps at the start.
+    // Temperature scale: mean |ΔE| of random swaps at the start (with the tool as on the
+    // facets the schedule was tuned on, see `Schedule::temperature_tool`).
+    let probe = Weights {
+        tool: weights.tool.and(schedule.temperature_tool.or(weights.tool)),
+        ..*weights
+    };
     let mut scale = 0.0;
     let probes = 1000;
     for _ in 0..probes {
         let a = rng.gen_range(0..n);
         let b = rng.gen_range(0..n);
-        scale += delta_energy(&state, weights, a, b).abs();
+        scale += delta_energy(&state, &probe, a, b).abs();
     }
     scale = (scale / probes as f64).max(1e-300);
     let total = schedule.proposals(n);
@@ -551,6 +568,59 @@ mod tests {
         assert_eq!(r, Err(Cancelled));
     }
 
+    /// The temperature probe (issue 14): probing with the energy's own tool is the default
+    /// exactly, and a 0.1 mm tip on 0.254 mm facets probed as on 1.016 mm facets anneals to
+    /// fewer valleys than probed with its own strips (which heat C and V 4×), for no more
+    /// mis-cut width.
+    #[test]
+    fn temperature_probe_on_tuned_facets() {
+        let tool = crate::types::Tool {
+            shape: crate::types::ToolShape::Cone {
+                included_angle_deg: 38.0,
+                tip_diameter_mm: 0.1,
+            },
+            flute_length_mm: 11.0,
+            max_radius_mm: 3.95,
+        };
+        let term = |mm: f64| ToolTerm {
+            weight: 0.3,
+            section: ToolSection::of(&tool, mm),
+        };
+        let s = random_samples(24 * 24, 8);
+        let wts = Weights {
+            tool: Some(term(0.254)),
+            ..Weights::default()
+        };
+        let sc = Schedule {
+            sweeps: 400,
+            restarts: 1,
+            ..Schedule::default()
+        };
+        let run = |sc: &Schedule| no_progress(|p| anneal(&s, 24, 24, &wts, sc, 2, p)).unwrap();
+        let own = run(&sc);
+        let same = Schedule {
+            temperature_tool: wts.tool,
+            ..sc
+        };
+        assert_eq!(run(&same), own);
+        let tuned = run(&Schedule {
+            temperature_tool: Some(term(TEMPERATURE_FACET_MM)),
+            ..sc
+        });
+        assert!(
+            tuned.energies.v_count < own.energies.v_count,
+            "{:?} vs {:?}",
+            tuned.energies,
+            own.energies
+        );
+        assert!(
+            tuned.energies.t <= own.energies.t * 1.02,
+            "{} vs {}",
+            tuned.energies.t,
+            own.energies.t
+        );
+    }
+
     fn spiral_samples() -> Samples {
         use crate::design::sample::{fixtures::spiral, sample, SampleParams};
         sample(&spiral(128), 900, &SampleParams::default(), 1)
@@ -682,26 +752,72 @@ mod tests {
                 .filter_map(|x| x.trim().parse().ok())
                 .collect()
         };
+        // GLINT_SCALE_FACET_MM="1.016,0.254": tool-aware weights and schedule (the spiral's
+        // 38° cone with a 0.1 mm tip, the default tool weight) at these facet sizes, one per
+        // side; else tool-blind.
+        let facet_mm: Vec<f64> = std::env::var("GLINT_SCALE_FACET_MM")
+            .unwrap_or_default()
+            .split(',')
+            .filter_map(|x| x.trim().parse().ok())
+            .collect();
+        let tool = crate::types::Tool {
+            shape: crate::types::ToolShape::Cone {
+                included_angle_deg: 38.0,
+                tip_diameter_mm: 0.1,
+            },
+            flute_length_mm: 11.0,
+            max_radius_mm: 3.95,
+        };
+        let term = |mm: f64, weight: f64| ToolTerm {
+            weight,
+            section: ToolSection::of(&tool, mm),
+        };
         let mfd = spiral(256);
-        for side in list("GLINT_SCALE_SIDES", "30,100") {
+        for (k, side) in list("GLINT_SCALE_SIDES", "30,100").into_iter().enumerate() {
+            let mm = facet_mm.get(k).copied();
+            let weights = Weights {
+                // project::convert::DEFAULT_W_TOOL
+                tool: mm.map(|mm| term(mm, 0.3)),
+                ..Weights::default()
+            };
             let s = sample(&mfd, side * side, &SampleParams::default(), 1)
                 .unwrap()
                 .samples;
             for sweeps in list("GLINT_SCALE_SWEEPS", "7000,2000,700") {
                 let sc = Schedule {
                     sweeps: sweeps as u32,
+                    temperature_tool: mm.map(|_| term(TEMPERATURE_FACET_MM, 0.3)),
                     ..Schedule::default()
                 };
                 let t = std::time::Instant::now();
-                let a = no_progress(|p| anneal(&s, side, side, &Weights::default(), &sc, 1, p))
-                    .unwrap();
+                let a = no_progress(|p| anneal(&s, side, side, &weights, &sc, 1, p)).unwrap();
                 let secs = t.elapsed().as_secs_f64();
                 let sm = surface_metrics(&integrate(&a.field, 1.0, IntegrateMethod::default()));
+                let edges = (2 * side * side) as f64;
+                // Strips: edges where the slope across turns from falling to rising (the
+                // tip's flat strip); T: mis-cut width per edge of the tool on this run's
+                // facets (on 1.016 mm ones when tool-blind).
+                let f = &a.field;
+                let strips = (0..side * side)
+                    .map(|i| {
+                        let (x, y) = (i % side, i / side);
+                        let r = y * side + (x + 1) % side;
+                        let u = ((y + 1) % side) * side + x;
+                        u32::from(f.p[i] < 0.0 && f.p[r] > 0.0)
+                            + u32::from(f.q[i] < 0.0 && f.q[u] > 0.0)
+                    })
+                    .sum::<u32>();
+                let measure = Weights {
+                    tool: Some(term(mm.unwrap_or(TEMPERATURE_FACET_MM), 1.0)),
+                    ..Weights::default()
+                };
                 println!(
-                    "{side}×{side} sweeps {sweeps}: {secs:.1} s, {} proposals, A_v {:.4}, V per edge {:.4}",
+                    "{side}×{side} sweeps {sweeps}: {secs:.1} s, {} proposals, A_v {:.4}, V per edge {:.4}, strips per edge {:.4}, T per edge {:.4}",
                     a.proposals,
                     sm.a_v,
-                    sm.v_count as f64 / (2 * side * side) as f64
+                    sm.v_count as f64 / edges,
+                    strips as f64 / edges,
+                    energies(f, &measure).t / edges
                 );
             }
         }

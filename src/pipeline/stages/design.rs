@@ -341,7 +341,8 @@ impl Stage for ArrangeStage {
     // 2: row/column moves fall as 30/side on grids wider than 30 facets (issue 14).
     // 3: the tool term, domes for max_depth (issue 12); 4: tool weight 0.3 by default.
     // 5: tiles of two or more 30×30 blocks are arranged block by block (issue 14).
-    const VERSION: u32 = 5;
+    // 6: the temperature scale probes the tool on 1.016 mm facets, whatever the facet size.
+    const VERSION: u32 = 6;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -350,13 +351,16 @@ impl Stage for ArrangeStage {
         let [w, h] = *p.facets;
         let samples = &i.sample.value()?.samples;
         let s = *p.facet_size_mm;
-        let weights = match (&p.tool, &p.units) {
-            (Some(tool), Some(units)) => p
-                .arrangement
-                .tool_aware_weights(&tool.to_tool(units.mm()), s),
-            _ => p.arrangement.weights(),
+        let (weights, mut schedule) = match (&p.tool, &p.units) {
+            (Some(tool), Some(units)) => {
+                let tool = tool.to_tool(units.mm());
+                (
+                    p.arrangement.tool_aware_weights(&tool, s),
+                    p.arrangement.tool_aware_schedule(&tool),
+                )
+            }
+            _ => (p.arrangement.weights(), p.arrangement.schedule()),
         };
-        let mut schedule = p.arrangement.schedule();
         if let Some(max_depth) = *p.max_depth {
             // A facet alone spans (|p| + |q|)·s: no arrangement fits a steeper sample.
             let needed = samples

@@ -11,13 +11,19 @@
 //! an even share of the slopes, spread over slope space like a sampling of its own (so its
 //! rows and columns can close by themselves, and the tile's line sums, sums of the
 //! blocks', close with them), and is arranged as its own cyclic tile by the 30×30 schedule
-//! with a tenth of the sweeps (at 30×30, 500–2,000 sweeps reach the A_v and valleys of
-//! 7,000 within the seeds' spread). The blocks are independent, so they run in parallel,
-//! each from its own seed, and are collected in block order: the result is the same for
-//! any number of threads. The seams between blocks are left as they are: a block's seam
-//! is like its own wrap-around edge (p falls along its rows, q along its columns). A greedy
-//! pass over the seams with the whole tile's ΔE was tried: it lowered E (mostly I) but
-//! raised A_v from 0.0377 to 0.0400 and the valleys per edge from 0.139 to 0.162 at 300×300.
+//! with a third of the sweeps (a tenth gave 0.139 valleys per edge at 300×300 against
+//! 0.122 at 30×30, tool-blind, a third 0.127). The blocks are independent, so they run in
+//! parallel, each from its own seed, and are collected in block order: the result is the
+//! same for any number of threads.
+//!
+//! The seams between blocks are left as they are. A seam is its block's own wrap-around
+//! edge: p falls along every row of a dome and q along every column, so each row and column
+//! turns back up once, at the seam, as at a 30×30 tile's wrap (measured on a 90×90 spiral:
+//! 100 % of the seam edges are valleys, 11 % of the others). Per edge that is the 30×30
+//! tile's share, and no local pass can mend it without breaking a dome: a greedy pass with
+//! the whole tile's ΔE raised A_v from 0.0377 to 0.0400 and the valleys per edge from 0.139
+//! to 0.162 at 300×300, and a cold anneal of blocks offset by half a block with their frames
+//! fixed never found a state below its start.
 //!
 //! Measured on the spiral with `scaling_quality` (default schedule, nice'd, machine loaded):
 //! 100×100 in 25 s, A_v 0.0392, 0.138 valleys per edge; 210×210 in 59 s, 0.0378, 0.146;
@@ -34,8 +40,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// The block side the default schedule was tuned on (the 30×30 spiral).
 pub(super) const BLOCK_SIDE: usize = 30;
-/// Sweeps per block = the schedule's sweeps / this (700 by default).
-const BLOCK_SWEEP_DIVISOR: u32 = 10;
+/// Sweeps per block = the schedule's sweeps / this (2,333 by default).
+const BLOCK_SWEEP_DIVISOR: u32 = 3;
 
 /// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
 /// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the
@@ -280,14 +286,16 @@ mod tests {
             ..Schedule::default()
         };
         let run = || no_progress(|p| anneal(&s, w, h, &wts, &sc, 3, p)).unwrap();
-        let a = run();
-        // The same on one thread as on the pool (blocks collected in block order).
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(run);
-        assert_eq!(a, one);
+        // The same on one thread as on two (blocks collected in block order).
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(run)
+        };
+        let a = on(2);
+        assert_eq!(a, on(1));
         let mut got: Vec<[f64; 2]> = (0..w * h).map(|i| [a.field.p[i], a.field.q[i]]).collect();
         let mut want = s.slopes.clone();
         got.sort_by(|x, y| x[0].total_cmp(&y[0]).then(x[1].total_cmp(&y[1])));

@@ -341,7 +341,8 @@ impl Stage for ArrangeStage {
     // 2: row/column moves fall as 30/side on grids wider than 30 facets (issue 14).
     // 3: the tool term, domes for max_depth (issue 12); 4: tool weight 0.3 by default.
     // 5: tiles of two or more 30×30 blocks are arranged block by block (issue 14).
-    // 6: the temperature scale probes the tool on 1.016 mm facets, whatever the facet size.
+    // 6: the temperature scale probes the tool on 1.016 mm facets, whatever the facet size;
+    // blocks get more of the sweeps (issue 14).
     const VERSION: u32 = 6;
     const LONG: bool = true;
     type Params = ArrangeParams;

@@ -11,10 +11,13 @@
 //! an even share of the slopes, spread over slope space like a sampling of its own (so its
 //! rows and columns can close by themselves, and the tile's line sums, sums of the
 //! blocks', close with them), and is arranged as its own cyclic tile by the 30×30 schedule
-//! with a third of the sweeps (a tenth gave 0.139 valleys per edge at 300×300 against
-//! 0.122 at 30×30, tool-blind, a third 0.127). The blocks are independent, so they run in
-//! parallel, each from its own seed, and are collected in block order: the result is the
-//! same for any number of threads.
+//! with half the sweeps. Measured by `glint bench scale` (tool-aware, 300×300 × 0.254 mm
+//! against the 30×30 spiral's 0.1494 valleys per edge, with the temperature probe of
+//! `Schedule::temperature_tool`): a third of the sweeps gave +10.9 % valleys per edge, half
+//! +9.7 % with A_v −4.4 % and a 292 s arrangement on a loaded machine (a tenth, without
+//! the probe: +31 %). The blocks are independent, so they run in parallel, each from its
+//! own seed, and are collected in block order: the result is the same for any number of
+//! threads.
 //!
 //! The seams between blocks are left as they are. A seam is its block's own wrap-around
 //! edge: p falls along every row of a dome and q along every column, so each row and column
@@ -40,8 +43,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// The block side the default schedule was tuned on (the 30×30 spiral).
 pub(super) const BLOCK_SIDE: usize = 30;
-/// Sweeps per block = the schedule's sweeps / this (2,333 by default).
-const BLOCK_SWEEP_DIVISOR: u32 = 3;
+/// Sweeps per block = the schedule's sweeps / this (3,500 by default).
+const BLOCK_SWEEP_DIVISOR: u32 = 2;
 
 /// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
 /// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the

@@ -9,7 +9,7 @@
 //! iteration and stops at the first one that does not improve on it, or after
 //! `[design] compensation.iterations`.
 
-use super::{TileFailure, Wire};
+use super::{FromTile, TileFailure, Wire};
 use crate::engine::Artifact;
 use crate::pipeline::stages::*;
 use crate::report::model as rm;
@@ -34,17 +34,22 @@ pub(super) struct Compensated {
     pub log: Option<rm::Compensation>,
 }
 
-/// Arrange `sample` and take it through integration, machining and both simulations: the
-/// machining branch and the designed surface's simulation side by side.
-fn iteration(
+/// Arrange `sample` (`None`: `first`) with `params` and take it through integration,
+/// machining and both simulations: the machining branch and the designed surface's
+/// simulation side by side. The tool-blind comparison's chain is this too.
+pub(super) fn iteration(
     w: &Wire,
+    params: &ArrangeParams,
     sample: Option<Artifact<SampleStage>>,
     first: &Artifact<SampleStage>,
     reference: &Artifact<ReferenceStage>,
 ) -> Result<Iteration, TileFailure> {
-    let arrange = w.eval::<ArrangeStage>(ArrangeIn {
-        sample: sample.as_ref().unwrap_or(first),
-    })?;
+    let arrange = w.eval_with::<ArrangeStage>(
+        params,
+        ArrangeIn {
+            sample: sample.as_ref().unwrap_or(first),
+        },
+    )?;
     let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
     let (machining, simulate) = rayon::join(
         || -> Result<_, TileFailure> {
@@ -109,7 +114,8 @@ pub(super) fn design_loop(
     reference: &Artifact<ReferenceStage>,
     iterations: u32,
 ) -> Result<Compensated, TileFailure> {
-    let mut best = iteration(w, None, first, reference)?;
+    let params = ArrangeParams::from_tile(w.cx);
+    let mut best = iteration(w, &params, None, first, reference)?;
     let start = match figures(w, &best)? {
         Some(f) if iterations > 0 => f,
         _ => return Ok(Compensated { best, log: None }),
@@ -133,7 +139,7 @@ pub(super) fn design_loop(
         let sample = w.eval::<SampleStage>(SampleIn {
             recenter: &corrected,
         })?;
-        let next = iteration(w, Some(sample), first, reference)?;
+        let next = iteration(w, &params, Some(sample), first, reference)?;
         let Some(f) = figures(w, &next)? else { break };
         log.iterations_run = k;
         let improved = f.w1_exact_deg < best_w1;

@@ -134,35 +134,15 @@ fn tool_blind_chain(
 ) -> Result<Variant, TileFailure> {
     let (target, deconvolve, recenter, sample) = design;
     let params = ArrangeParams::from_tile(w.cx).tool_blind();
-    let arrange = w.eval_with::<ArrangeStage>(&params, ArrangeIn { sample })?;
-    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
-    let (machining, simulate) = rayon::join(
-        || -> Result<_, TileFailure> {
-            let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
-                integrate: &integrate,
-            })?;
-            let toolpath = w.eval::<ToolpathStage>(ToolpathIn {
-                dropcutter: &dropcutter,
-                integrate: &integrate,
-            })?;
-            let milled = w.eval::<MilledStage>(MilledIn {
-                dropcutter: &dropcutter,
-            })?;
-            let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
-                milled: &milled,
-                reference,
-            })?;
-            Ok((toolpath, simulate_milled))
-        },
-        || {
-            w.eval::<SimulateStage>(SimulateIn {
-                integrate: &integrate,
-                reference,
-            })
-        },
-    );
-    let (toolpath, simulate_milled) = machining?;
-    let simulate = simulate?;
+    let blind = compensation_loop::iteration(w, &params, None, sample, reference)?;
+    let compensation_loop::Iteration {
+        arrange,
+        integrate,
+        toolpath,
+        simulate,
+        simulate_milled,
+        ..
+    } = blind;
     let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
         target,
         deconvolve,

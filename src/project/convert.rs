@@ -280,14 +280,7 @@ mod tests {
         assert_eq!(a.weights(), arrange::Weights::default());
         // The tool-aware schedule probes its temperatures with the tool on 1.016 mm facets:
         // the energy's own tool there, the same tool at 4× the tip width on 0.254 mm.
-        let tool = crate::types::Tool {
-            shape: crate::types::ToolShape::Cone {
-                included_angle_deg: 38.0,
-                tip_diameter_mm: 0.1,
-            },
-            flute_length_mm: 11.0,
-            max_radius_mm: 3.95,
-        };
+        let tool = crate::machining::bench::spiral_tool();
         let probe = a.tool_aware_schedule(&tool).temperature_tool;
         assert_eq!(probe, a.tool_aware_weights(&tool, 1.016).tool);
         assert_ne!(probe, a.tool_aware_weights(&tool, 0.254).tool);

@@ -574,14 +574,7 @@ mod tests {
     /// mis-cut width.
     #[test]
     fn temperature_probe_on_tuned_facets() {
-        let tool = crate::types::Tool {
-            shape: crate::types::ToolShape::Cone {
-                included_angle_deg: 38.0,
-                tip_diameter_mm: 0.1,
-            },
-            flute_length_mm: 11.0,
-            max_radius_mm: 3.95,
-        };
+        let tool = crate::machining::bench::spiral_tool();
         let term = |mm: f64| ToolTerm {
             weight: 0.3,
             section: ToolSection::of(&tool, mm),
@@ -760,14 +753,7 @@ mod tests {
             .split(',')
             .filter_map(|x| x.trim().parse().ok())
             .collect();
-        let tool = crate::types::Tool {
-            shape: crate::types::ToolShape::Cone {
-                included_angle_deg: 38.0,
-                tip_diameter_mm: 0.1,
-            },
-            flute_length_mm: 11.0,
-            max_radius_mm: 3.95,
-        };
+        let tool = crate::machining::bench::spiral_tool();
         let term = |mm: f64, weight: f64| ToolTerm {
             weight,
             section: ToolSection::of(&tool, mm),

@@ -17,13 +17,26 @@ const EXAMPLES: &[&str] = &[
 ];
 
 /// Build every example once per test binary; returns the workspace holding `out/`.
+///
+/// `GLINT_TEST_SHARED_CACHE=<dir>` makes these builds use that store instead of the
+/// workspace's own, so that `.ci/run`'s later "build every example" step, which uses the
+/// same store, finds every stage fresh instead of designing each example a second time.
+/// The outputs do not depend on the store (content-addressed keys), only the time does.
 fn built() -> &'static Workspace {
     static WS: OnceLock<Workspace> = OnceLock::new();
     WS.get_or_init(|| {
         let ws = Workspace::new();
+        let shared = std::env::var_os("GLINT_TEST_SHARED_CACHE").map(PathBuf::from);
+        let args: Vec<&str> = match &shared {
+            Some(dir) => vec![
+                "--cache",
+                dir.to_str().expect("GLINT_TEST_SHARED_CACHE is UTF-8"),
+            ],
+            None => vec![],
+        };
         for name in EXAMPLES {
             let p = ws.copy_example(name);
-            let r = build_json(&p, &[], &[]);
+            let r = build_json(&p, &args, &[]);
             assert_eq!(r.code, 0, "{name}: {}\n{}", r.stderr, r.stdout);
         }
         ws

@@ -50,6 +50,17 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
     if run < 3 {
         assert!(w1[run] >= w1[chosen] && chosen < run, "{w1:?}");
     }
+    // Every iteration is milled and simulated as milled; only the kept one is written as
+    // G-code and simulated as designed (the others' would be thrown away).
+    let runs = |stage: &str| {
+        r.events
+            .iter()
+            .filter(|e| e["reason"] == "stage" && e["tile"] == "spiral" && e["stage"] == stage)
+            .filter(|e| e["status"] == "built")
+            .count()
+    };
+    assert_eq!(runs("simulate-milled"), run + 1);
+    assert_eq!((runs("toolpath"), runs("simulate")), (1, 1));
 
     // Incremental: every iteration's stages are keyed, so nothing reruns.
     let again = build_json(&p, &[], &[]);

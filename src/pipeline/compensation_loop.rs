@@ -8,6 +8,9 @@
 //! correction, never a distribution the loop produced). The loop keeps the best
 //! iteration and stops at the first one that does not improve on it, or after
 //! `[design] compensation.iterations`.
+//!
+//! An iteration the loop only measures needs no G-code and no simulation of its designed
+//! surface: `toolpath` and `simulate` run once, for the iteration it keeps.
 
 use super::{FromTile, TileFailure, Wire};
 use crate::engine::Artifact;
@@ -32,6 +35,89 @@ pub(super) struct Iteration {
 pub(super) struct Compensated {
     pub best: Iteration,
     pub log: Option<rm::Compensation>,
+}
+
+/// What the loop decides on, for one candidate design: its arrangement taken through
+/// integration, the drop-cutter, the as-milled surface and that surface's simulation. The
+/// G-code and the designed surface's simulation are not part of it: the loop runs them
+/// only for the iteration it keeps ([`Measured::finish`]).
+pub(super) struct Measured {
+    pub sample: Option<Artifact<SampleStage>>,
+    pub arrange: Artifact<ArrangeStage>,
+    pub integrate: Artifact<IntegrateStage>,
+    pub dropcutter: Artifact<DropCutterStage>,
+    pub milled: Artifact<MilledStage>,
+    pub simulate_milled: Artifact<SimulateMilledStage>,
+}
+
+/// Arrange `sample` (`None`: `first`) with `params` and take it through integration,
+/// the drop-cutter, the as-milled surface and its simulation.
+fn measure(
+    w: &Wire,
+    params: &ArrangeParams,
+    sample: Option<Artifact<SampleStage>>,
+    first: &Artifact<SampleStage>,
+    reference: &Artifact<ReferenceStage>,
+) -> Result<Measured, TileFailure> {
+    let arrange = w.eval_with::<ArrangeStage>(
+        params,
+        ArrangeIn {
+            sample: sample.as_ref().unwrap_or(first),
+        },
+    )?;
+    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
+    let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
+        integrate: &integrate,
+    })?;
+    let milled = w.eval::<MilledStage>(MilledIn {
+        dropcutter: &dropcutter,
+    })?;
+    let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
+        milled: &milled,
+        reference,
+    })?;
+    Ok(Measured {
+        sample,
+        arrange,
+        integrate,
+        dropcutter,
+        milled,
+        simulate_milled,
+    })
+}
+
+impl Measured {
+    /// The kept design's G-code and its designed surface's simulation, side by side.
+    fn finish(
+        self,
+        w: &Wire,
+        reference: &Artifact<ReferenceStage>,
+    ) -> Result<Iteration, TileFailure> {
+        let (toolpath, simulate) = rayon::join(
+            || {
+                w.eval::<ToolpathStage>(ToolpathIn {
+                    dropcutter: &self.dropcutter,
+                    integrate: &self.integrate,
+                })
+            },
+            || {
+                w.eval::<SimulateStage>(SimulateIn {
+                    integrate: &self.integrate,
+                    reference,
+                })
+            },
+        );
+        Ok(Iteration {
+            sample: self.sample,
+            arrange: self.arrange,
+            integrate: self.integrate,
+            dropcutter: self.dropcutter,
+            toolpath: toolpath?,
+            milled: self.milled,
+            simulate: simulate?,
+            simulate_milled: self.simulate_milled,
+        })
+    }
 }
 
 /// Arrange `sample` (`None`: `first`) with `params` and take it through integration,
@@ -97,7 +183,7 @@ pub(super) fn iteration(
 }
 
 /// The as-milled figures of one iteration (`None` without a simulation).
-fn figures(w: &Wire, it: &Iteration) -> Result<Option<rm::CompensationStep>, TileFailure> {
+fn figures(w: &Wire, it: &Measured) -> Result<Option<rm::CompensationStep>, TileFailure> {
     let sim = super::value(&w.cx.tile.name, &it.simulate_milled)?;
     Ok(sim.fidelity.as_ref().map(|f| rm::CompensationStep {
         w1_exact_deg: f.w1_exact_deg,
@@ -115,10 +201,14 @@ pub(super) fn design_loop(
     iterations: u32,
 ) -> Result<Compensated, TileFailure> {
     let params = ArrangeParams::from_tile(w.cx);
-    let mut best = iteration(w, &params, None, first, reference)?;
-    let start = match figures(w, &best)? {
-        Some(f) if iterations > 0 => f,
-        _ => return Ok(Compensated { best, log: None }),
+    if iterations == 0 {
+        let best = iteration(w, &params, None, first, reference)?;
+        return Ok(Compensated { best, log: None });
+    }
+    let mut best = measure(w, &params, None, first, reference)?;
+    let Some(start) = figures(w, &best)? else {
+        let best = best.finish(w, reference)?;
+        return Ok(Compensated { best, log: None });
     };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
@@ -139,7 +229,7 @@ pub(super) fn design_loop(
         let sample = w.eval::<SampleStage>(SampleIn {
             recenter: &corrected,
         })?;
-        let next = iteration(w, &params, Some(sample), first, reference)?;
+        let next = measure(w, &params, Some(sample), first, reference)?;
         let Some(f) = figures(w, &next)? else { break };
         log.iterations_run = k;
         let improved = f.w1_exact_deg < best_w1;
@@ -153,7 +243,7 @@ pub(super) fn design_loop(
         sampled = corrected;
     }
     Ok(Compensated {
-        best,
+        best: best.finish(w, reference)?,
         log: Some(log),
     })
 }

@@ -236,18 +236,15 @@ fn run(cli: Cli) -> Result<ExitCode, Box<dyn std::error::Error>> {
             cache,
             rays,
         } => {
-            let mut p = match project::load(&project) {
+            let p = match project::load(&project) {
                 Ok(p) => p,
                 Err(e) => {
                     eprint!("{e}");
                     return Ok(ExitCode::from(2));
                 }
             };
-            if let Some(n) = rays {
-                p.file.design.simulation.rays = n;
-            }
             let cache = cache.unwrap_or_else(|| build::default_dirs(&p).1);
-            for (tile, files) in glint::pipeline::export_sim(&p, &cache)? {
+            for (tile, files) in glint::pipeline::export_sim(&p, rays, &cache)? {
                 let dir = out.join(&tile);
                 std::fs::create_dir_all(&dir)?;
                 for (name, bytes) in files {

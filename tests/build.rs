@@ -605,6 +605,28 @@ fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
         serde_json::from_slice(&std::fs::read(ws.out("small").join("spiral/report.json")).unwrap())
             .unwrap();
     assert_eq!(rep["fidelity"]["designed"]["rays"], 20000);
+    // The exported design is the one the build kept, not the compensation loop's first.
+    assert!(
+        rep["compensation"]["chosen"].as_u64().unwrap() >= 1,
+        "this project should keep a compensated iteration"
+    );
+    let flat = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|row| row.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+            .collect()
+    };
+    let as_f64 = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    for k in ["p", "q"] {
+        assert_eq!(as_f64(&designed[k]), flat(&rep["arrangement"][k]), "{k}");
+    }
 }
 
 /// Issue 12: the report compares the tool-aware arrangement with a tool-blind one of the same

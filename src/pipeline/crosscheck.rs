@@ -68,9 +68,12 @@ impl Sink for Quiet {
 }
 
 /// The cross-check files of every tile, as (tile, [(file name, bytes)]), evaluated through
-/// the cache at `cache` (holding its lock, like a build).
+/// the cache at `cache` (holding its lock, like a build). `rays`, when given, replaces
+/// `[design.simulation] rays` for the two exported simulations only: the design, the
+/// compensation loop's choice among its iterations included, is the build's.
 pub fn export_sim(
     project: &Project,
+    rays: Option<u64>,
     cache: &Path,
 ) -> Result<Vec<(String, NamedFiles)>, ExportError> {
     let (store, _lock) = Store::open_locked(cache, || {
@@ -85,59 +88,51 @@ pub fn export_sim(
         remote: None,
         inflight: Default::default(),
     };
+    let mut traced = project.clone();
+    if let Some(n) = rays {
+        traced.file.design.simulation.rays = n;
+    }
     let mut out = Vec::new();
-    for tile in &project.tiles {
-        let cx = TileContext::new(project, tile).map_err(|error| TileFailure {
-            tile: tile.name.clone(),
-            stage: TargetStage::NAME.into(),
-            error,
-        })?;
-        out.push((tile.name.clone(), tile_files(&engine, &cx)?));
+    for (tile, traced_tile) in project.tiles.iter().zip(&traced.tiles) {
+        let cx = super::tile_context(project, tile)?;
+        let traced_cx = super::tile_context(&traced, traced_tile)?;
+        out.push((tile.name.clone(), tile_files(&engine, &cx, &traced_cx)?));
     }
     Ok(out)
 }
 
-/// The cross-check files of one tile.
-fn tile_files(engine: &Engine, cx: &TileContext) -> Result<NamedFiles, TileFailure> {
+/// The cross-check files of one tile: the kept design of `cx`, simulated with the
+/// parameters of `traced_cx`.
+fn tile_files(
+    engine: &Engine,
+    cx: &TileContext,
+    traced_cx: &TileContext,
+) -> Result<NamedFiles, TileFailure> {
     let t = cx.tile.name.as_str();
     let w = Wire {
         engine,
         cx,
         label: t,
     };
-    let target = w.eval::<TargetStage>(())?;
-    let deconvolve = w.eval::<DeconvolveStage>(DeconvolveIn { target: &target })?;
-    let recenter = w.eval::<RecenterStage>(RecenterIn {
-        deconvolve: &deconvolve,
+    let designed = super::design(&w)?;
+    let reference = &designed.reference;
+    let kept = &designed.compensated.best;
+    let (integrate, milled) = (&kept.integrate, &kept.milled);
+    let traced = Wire {
+        engine,
+        cx: traced_cx,
+        label: t,
+    };
+    let simulate = traced.eval::<SimulateStage>(SimulateIn {
+        integrate,
+        reference,
     })?;
-    let sample = w.eval::<SampleStage>(SampleIn {
-        recenter: &recenter,
-    })?;
-    let arrange = w.eval::<ArrangeStage>(ArrangeIn { sample: &sample })?;
-    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
-    let reference = w.eval::<ReferenceStage>(ReferenceIn {
-        target: &target,
-        deconvolve: &deconvolve,
-        recenter: &recenter,
-    })?;
-    let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
-        integrate: &integrate,
-    })?;
-    let milled = w.eval::<MilledStage>(MilledIn {
-        dropcutter: &dropcutter,
-    })?;
-    let simulate = w.eval::<SimulateStage>(SimulateIn {
-        integrate: &integrate,
-        reference: &reference,
-    })?;
-    let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
-        milled: &milled,
-        reference: &reference,
-    })?;
-    let f = &super::value(t, &integrate)?.facets;
-    let m = super::value(t, &milled)?;
-    let grid = super::value(t, &reference)?;
-    let p = <SimulateStage as Stage>::Params::from_tile(cx);
+    let simulate_milled =
+        traced.eval::<SimulateMilledStage>(SimulateMilledIn { milled, reference })?;
+    let f = &super::value(t, integrate)?.facets;
+    let m = super::value(t, milled)?;
+    let grid = super::value(t, reference)?;
+    let p = <SimulateStage as Stage>::Params::from_tile(traced_cx);
     let [az, el] = p.light_deg.value.map(f64::to_radians);
     let sigma = p.lobe_width_deg.value;
     let designed = json!({

@@ -167,23 +167,33 @@ pub fn build_tile(
     project: &Project,
     tile: &Tile,
 ) -> Result<TileProducts, TileFailure> {
-    let cx = TileContext::new(project, tile).map_err(|e| TileFailure {
-        tile: tile.name.clone(),
-        stage: TargetStage::NAME.into(),
-        error: e,
-    })?;
-    build_tile_in(engine, &cx)
+    build_tile_in(engine, &tile_context(project, tile)?)
 }
 
-/// Build every stage of the tile `cx` describes.
-pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, TileFailure> {
-    let t = cx.tile.name.as_str();
-    let w = Wire {
-        engine,
-        cx,
-        label: t,
-    };
+/// The tile's context; a failure to resolve it is the `target` stage's.
+fn tile_context<'a>(project: &'a Project, tile: &'a Tile) -> Result<TileContext<'a>, TileFailure> {
+    TileContext::new(project, tile).map_err(|error| TileFailure {
+        tile: tile.name.clone(),
+        stage: TargetStage::NAME.into(),
+        error,
+    })
+}
 
+/// A tile's design up to the iteration the compensation loop keeps: what the build's
+/// outputs and `glint export-sim` both start from.
+struct Designed {
+    target: Artifact<TargetStage>,
+    deconvolve: Artifact<DeconvolveStage>,
+    recenter: Artifact<RecenterStage>,
+    reference: Artifact<ReferenceStage>,
+    /// The recentred MFD's samples (the tool-blind comparison's, and iteration 0's).
+    first_sample: Artifact<SampleStage>,
+    compensated: compensation_loop::Compensated,
+}
+
+/// Target → … → samples, then arrange → … → simulate-milled, compensated for the tool
+/// when the tile is tool-aware.
+fn design(w: &Wire) -> Result<Designed, TileFailure> {
     let target = w.eval::<TargetStage>(())?;
     let deconvolve = w.eval::<DeconvolveStage>(DeconvolveIn { target: &target })?;
     let recenter = w.eval::<RecenterStage>(RecenterIn {
@@ -197,15 +207,41 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
     let first_sample = w.eval::<SampleStage>(SampleIn {
         recenter: &recenter,
     })?;
-    // Arrange → … → simulate-milled, compensated for the tool when tool-aware.
-    let d = cx.design();
+    let d = w.cx.design();
     let iterations = if d.tool_aware {
         d.compensation.iterations
     } else {
         0
     };
     let compensated =
-        compensation_loop::design_loop(&w, &recenter, &first_sample, &reference, iterations)?;
+        compensation_loop::design_loop(w, &recenter, &first_sample, &reference, iterations)?;
+    Ok(Designed {
+        target,
+        deconvolve,
+        recenter,
+        reference,
+        first_sample,
+        compensated,
+    })
+}
+
+/// Build every stage of the tile `cx` describes.
+pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, TileFailure> {
+    let t = cx.tile.name.as_str();
+    let w = Wire {
+        engine,
+        cx,
+        label: t,
+    };
+    let Designed {
+        target,
+        deconvolve,
+        recenter,
+        reference,
+        first_sample,
+        compensated,
+    } = design(&w)?;
+    let d = cx.design();
     let compensation_loop::Iteration {
         sample: compensated_sample,
         arrange,

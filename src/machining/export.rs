@@ -279,9 +279,7 @@ pub fn heightmap_png16(raster: &HeightRaster) -> Result<Vec<u8>, MachiningError>
     Ok(out)
 }
 
-/// [`heightmap_png16`] written to `out`. The rows (2 bytes a point) are filtered and
-/// compressed by the `png` crate's one-shot encoder, as they always were, so the bytes stay
-/// the same; only the compressed image is streamed.
+/// [`heightmap_png16`] written to `out`.
 pub fn write_heightmap_png16(
     raster: &HeightRaster,
     out: &mut dyn Write,
@@ -297,40 +295,75 @@ pub fn write_heightmap_png16(
             ),
         ));
     }
-    if raster.z_mm.iter().any(|v| !v.is_finite()) {
-        return Err(invalid("height raster", "non-finite height"));
+    let rows = |j: usize, row: &mut [f32]| row.copy_from_slice(&raster.z_mm[j * nx..(j + 1) * nx]);
+    write_heightmap_png16_rows(nx, ny, rows, out)
+}
+
+/// Bytes of IDAT data the PNG encoder buffers before it writes a chunk.
+const PNG_CHUNK_BYTES: usize = 1 << 20;
+
+/// [`heightmap_png16`] of a raster given row by row: `row(j, out)` fills row j (y = j·dy,
+/// `nx` heights). Rows are read twice (once for the z range, once to encode them) and never
+/// held together; the `png` crate's stream writer filters and compresses each row as it
+/// comes and writes IDAT chunks of [`PNG_CHUNK_BYTES`], so the image is never whole in
+/// memory, neither raw nor compressed.
+pub fn write_heightmap_png16_rows(
+    nx: usize,
+    ny: usize,
+    row: impl FnMut(usize, &mut [f32]),
+    out: &mut dyn Write,
+) -> Result<(), MachiningError> {
+    png16_rows_in_chunks(nx, ny, row, PNG_CHUNK_BYTES, out)
+}
+
+/// [`write_heightmap_png16_rows`] with IDAT chunks of `chunk_bytes`.
+fn png16_rows_in_chunks(
+    nx: usize,
+    ny: usize,
+    mut row: impl FnMut(usize, &mut [f32]),
+    chunk_bytes: usize,
+    out: &mut dyn Write,
+) -> Result<(), MachiningError> {
+    if nx == 0 || ny == 0 {
+        return Err(invalid("height raster", format!("{nx}×{ny} is empty")));
     }
     let (w32, h32) = (
         u32::try_from(nx).map_err(|_| invalid("height raster", "too wide"))?,
         u32::try_from(ny).map_err(|_| invalid("height raster", "too tall"))?,
     );
-    let lo = raster.z_mm.iter().cloned().fold(f32::INFINITY, f32::min) as f64;
-    let hi = raster
-        .z_mm
-        .iter()
-        .cloned()
-        .fold(f32::NEG_INFINITY, f32::max) as f64;
-    let span = if hi > lo { hi - lo } else { 1.0 };
-    let mut data = Vec::with_capacity(nx * ny * 2);
-    for j in (0..ny).rev() {
-        for i in 0..nx {
-            let v = ((raster.z_mm[j * nx + i] as f64 - lo) / span * 65535.0).round() as u16;
-            data.extend_from_slice(&v.to_be_bytes());
+    let mut z = vec![0f32; nx];
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for j in 0..ny {
+        row(j, &mut z);
+        if z.iter().any(|v| !v.is_finite()) {
+            return Err(invalid("height raster", "non-finite height"));
         }
+        lo = z.iter().cloned().fold(lo, f32::min);
+        hi = z.iter().cloned().fold(hi, f32::max);
     }
-    {
-        let mut enc = png::Encoder::new(out, w32, h32);
-        enc.set_color(png::ColorType::Grayscale);
-        enc.set_depth(png::BitDepth::Sixteen);
-        enc.set_compression(png::Compression::Default);
-        let mut wr = enc
-            .write_header()
-            .map_err(|e| MachiningError::Encode(e.to_string()))?;
-        wr.write_image_data(&data)
-            .map_err(|e| MachiningError::Encode(e.to_string()))?;
-        wr.finish()
+    let (lo, hi) = (lo as f64, hi as f64);
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let encode = |e: png::EncodingError| MachiningError::Encode(e.to_string());
+    let mut enc = png::Encoder::new(out, w32, h32);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    enc.set_compression(png::Compression::Default);
+    let mut wr = enc.write_header().map_err(encode)?;
+    let mut stream = wr.stream_writer_with_size(chunk_bytes).map_err(encode)?;
+    let mut bytes = vec![0u8; nx * 2];
+    // Image row 0 is the highest y.
+    for j in (0..ny).rev() {
+        row(j, &mut z);
+        for (b, &v) in bytes.chunks_exact_mut(2).zip(&z) {
+            let v = ((v as f64 - lo) / span * 65535.0).round() as u16;
+            b.copy_from_slice(&v.to_be_bytes());
+        }
+        stream
+            .write_all(&bytes)
             .map_err(|e| MachiningError::Encode(e.to_string()))?;
     }
+    stream.finish().map_err(encode)?;
+    wr.finish().map_err(encode)?;
     Ok(())
 }
 
@@ -424,5 +457,77 @@ mod tests {
             ..r
         };
         assert!(heightmap_png16(&bad).is_err());
+    }
+
+    /// Decoded 16-bit pixels of a PNG, with its size and how many IDAT chunks it has.
+    fn decode16(bytes: &[u8]) -> (u32, u32, Vec<u16>, usize) {
+        let mut rd = png::Decoder::new(std::io::Cursor::new(bytes))
+            .read_info()
+            .unwrap();
+        let mut buf = vec![0; rd.output_buffer_size()];
+        let info = rd.next_frame(&mut buf).unwrap();
+        let px = buf[..info.buffer_size()]
+            .chunks_exact(2)
+            .map(|b| u16::from_be_bytes([b[0], b[1]]))
+            .collect();
+        // Walk the chunks: 8-byte signature, then length, type, data, CRC.
+        let (mut at, mut idat) = (8, 0);
+        while at < bytes.len() {
+            let len = u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+            idat += usize::from(&bytes[at + 4..at + 8] == b"IDAT");
+            at += 12 + len;
+        }
+        (info.width, info.height, px, idat)
+    }
+
+    #[test]
+    fn png16_from_rows_encodes_the_facets_own_heights() {
+        // Against the user's facets, not the raster this module made: each pixel is the
+        // facet plane's height at the point, quantised over the whole z range; odd sizes
+        // and a repeat, and small IDAT chunks (of an odd size) whose boundaries fall
+        // inside rows.
+        let mut rng = Pcg64::seed_from_u64(21);
+        for (w, h, step, repeat, chunk) in [
+            (3, 2, 0.13, [2, 1], PNG_CHUNK_BYTES),
+            (1, 1, 0.5, [1, 1], PNG_CHUNK_BYTES),
+            (5, 7, 0.0061, [1, 1], 997),
+        ] {
+            let f = random_field(&mut rng, w, h, 1.0, 0.6);
+            let grid = crate::machining::surface::surface_grid(&f, step, repeat).unwrap();
+            let mut out = Vec::new();
+            png16_rows_in_chunks(grid.nx, grid.ny, |j, r| grid.row(j, r), chunk, &mut out).unwrap();
+            let (pw, ph, px, idat) = decode16(&out);
+            assert_eq!((pw as usize, ph as usize), (grid.nx, grid.ny));
+            if chunk < PNG_CHUNK_BYTES {
+                assert!(idat > 10, "{idat} IDAT chunks");
+            }
+            let z = |i: usize, j: usize| f.height_at(i as f64 * grid.dx_mm, j as f64 * grid.dy_mm);
+            let all: Vec<f64> = (0..grid.ny)
+                .flat_map(|j| (0..grid.nx).map(move |i| (i, j)))
+                .map(|(i, j)| z(i, j) as f32 as f64)
+                .collect();
+            let lo = all.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = all.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            for j in 0..grid.ny {
+                for i in 0..grid.nx {
+                    let want = ((z(i, j) as f32 as f64 - lo) / (hi - lo) * 65535.0).round();
+                    let got = px[(grid.ny - 1 - j) * grid.nx + i];
+                    assert_eq!(got as f64, want, "({i}, {j}) of {}×{}", grid.nx, grid.ny);
+                }
+            }
+            // The whole raster's path gives the same bytes (at the same chunk size).
+            if chunk == PNG_CHUNK_BYTES {
+                assert_eq!(out, heightmap_png16(&grid.to_raster()).unwrap());
+            }
+        }
+    }
+
+    #[test]
+    fn png16_from_rows_refuses_a_non_finite_row_before_writing() {
+        let mut out = Vec::new();
+        let rows = |j: usize, r: &mut [f32]| r.fill(if j == 2 { f32::NAN } else { 1.0 });
+        assert!(write_heightmap_png16_rows(4, 3, rows, &mut out).is_err());
+        assert!(out.is_empty(), "nothing written");
+        assert!(write_heightmap_png16_rows(0, 3, rows, &mut out).is_err());
     }
 }

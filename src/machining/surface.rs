@@ -4,15 +4,52 @@
 use super::{grid_spacing, invalid, MachiningError};
 use crate::types::{FacetField, HeightRaster};
 
-/// Heights of the designed (periodic) facets on the panel `repeat[0]·w·s × repeat[1]·h·s`,
+/// The designed surface's raster without its heights: its size and spacing, and the facets
+/// that give any row on demand. At 300×300 facets of 0.254 mm the raster is 3001² points
+/// (36 MB of f32), so the exports read it row by row ([`SurfaceGrid::row`]) instead of
+/// holding it (issue 14).
+pub struct SurfaceGrid<'a> {
+    facets: &'a FacetField,
+    pub nx: usize,
+    pub ny: usize,
+    pub dx_mm: f64,
+    pub dy_mm: f64,
+}
+
+impl SurfaceGrid<'_> {
+    /// Heights of row `j` (y = j·dy) into `out` (`nx` long).
+    pub fn row(&self, j: usize, out: &mut [f32]) {
+        let y = j as f64 * self.dy_mm;
+        for (i, z) in out.iter_mut().enumerate() {
+            *z = self.facets.height_at(i as f64 * self.dx_mm, y) as f32;
+        }
+    }
+
+    /// The whole raster, for callers that need random access to it.
+    pub fn to_raster(&self) -> HeightRaster {
+        let mut z = vec![0f32; self.nx * self.ny];
+        for (j, row) in z.chunks_mut(self.nx).enumerate() {
+            self.row(j, row);
+        }
+        HeightRaster {
+            nx: self.nx,
+            ny: self.ny,
+            dx_mm: self.dx_mm,
+            dy_mm: self.dy_mm,
+            z_mm: z,
+        }
+    }
+}
+
+/// The raster of the designed (periodic) facets on the panel `repeat[0]·w·s × repeat[1]·h·s`,
 /// at spacing ≤ `step_mm` with both edges sampled, in the design's z (lowest facet centre
 /// 0). Points exactly on a facet edge take the facet whose square starts there
 /// (`FacetField::height_at`).
-pub fn surface_raster(
+pub fn surface_grid(
     facets: &FacetField,
     step_mm: f64,
     repeat: [usize; 2],
-) -> Result<HeightRaster, MachiningError> {
+) -> Result<SurfaceGrid<'_>, MachiningError> {
     super::check_facets(facets)?;
     if !(step_mm.is_finite() && step_mm > 0.0) {
         return Err(invalid("raster step", format!("{step_mm} mm must be > 0")));
@@ -33,19 +70,22 @@ pub fn surface_raster(
             format!("{nx}×{ny} points is too many"),
         ));
     }
-    let mut z = Vec::with_capacity(nx * ny);
-    for j in 0..ny {
-        for i in 0..nx {
-            z.push(facets.height_at(i as f64 * dx, j as f64 * dy) as f32);
-        }
-    }
-    Ok(HeightRaster {
+    Ok(SurfaceGrid {
+        facets,
         nx,
         ny,
         dx_mm: dx,
         dy_mm: dy,
-        z_mm: z,
     })
+}
+
+/// [`surface_grid`]'s heights, whole.
+pub fn surface_raster(
+    facets: &FacetField,
+    step_mm: f64,
+    repeat: [usize; 2],
+) -> Result<HeightRaster, MachiningError> {
+    Ok(surface_grid(facets, step_mm, repeat)?.to_raster())
 }
 
 #[cfg(test)]

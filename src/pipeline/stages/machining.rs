@@ -53,21 +53,31 @@ inputs! {
 impl Stage for SurfaceStage {
     const NAME: &'static str = "surface";
     // 2: the STL and PNG are blobs streamed into the store (issue 14), same bytes.
-    const VERSION: u32 = 2;
+    // 3: the PNG is encoded row by row from the facets, in IDAT chunks of 1 MiB instead of
+    //    one (issue 14): same image, same zlib stream, other chunking.
+    const VERSION: u32 = 3;
     type Params = SurfaceParams;
     type Inputs<'a> = SurfaceIn<'a>;
     type Output = SurfaceOut;
     fn run(p: &SurfaceParams, i: &SurfaceIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let f = &i.integrate.value()?.facets;
         let step = *p.step_along * p.units.mm();
-        let raster = machining::surface::surface_raster(f, step, *p.repeat).map_err(failed)?;
+        // The raster is never whole: the PNG encoder asks the facets for one row at a time.
+        let grid = machining::surface::surface_grid(f, step, *p.repeat).map_err(failed)?;
         let (stl, _) = ctx.blob(|w| machining::export::write_stl(f, w).map_err(failed))?;
-        let (height_png16, ()) =
-            ctx.blob(|w| machining::export::write_heightmap_png16(&raster, w).map_err(failed))?;
+        let (height_png16, ()) = ctx.blob(|w| {
+            machining::export::write_heightmap_png16_rows(
+                grid.nx,
+                grid.ny,
+                |j, row| grid.row(j, row),
+                w,
+            )
+            .map_err(failed)
+        })?;
         Ok(SurfaceOut {
-            nx: raster.nx,
-            ny: raster.ny,
-            step_mm: [raster.dx_mm, raster.dy_mm],
+            nx: grid.nx,
+            ny: grid.ny,
+            step_mm: [grid.dx_mm, grid.dy_mm],
             stl,
             height_png16,
         })

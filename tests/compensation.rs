@@ -1,5 +1,6 @@
 //! Issue 12, item 2: the compensation loop. It keeps the iteration whose as-milled exact W1
-//! to the reference is lowest, runs every step as a keyed stage (a second build is all
+//! to the reference is lowest among those whose designed A_v and valley count stay within
+//! 1 % of iteration 0's (issue 14), runs every step as a keyed stage (a second build is all
 //! fresh) and is deterministic (a cold build elsewhere, on one thread, gives the same bytes).
 
 mod common;
@@ -35,9 +36,22 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
         .iter()
         .map(|s| s["w1_exact_deg"].as_f64().unwrap())
         .collect();
-    // The kept iteration is the lowest; the tile's own as-milled figures are its figures.
+    // An iteration may be kept only if its designed A_v and valley count are within 1 % of
+    // iteration 0's; the kept one is the lowest W1 of those.
+    let design = |k: usize| {
+        (
+            steps[k]["A_v"].as_f64().unwrap(),
+            steps[k]["V_count"].as_f64().unwrap(),
+        )
+    };
+    let keeps = |k: usize| {
+        let ((a, v), (a0, v0)) = (design(k), design(0));
+        a <= a0 * 1.01 && v <= v0 * 1.01
+    };
     let chosen = c["chosen"].as_u64().unwrap() as usize;
-    assert!(w1.iter().all(|&x| x >= w1[chosen]), "{w1:?}");
+    assert!(keeps(chosen), "{c}");
+    assert!((0..=run).all(|k| !keeps(k) || w1[k] >= w1[chosen]), "{c}");
+    // The tile's own figures are the kept iteration's.
     assert_eq!(
         rep["fidelity"]["milled"]["w1_exact_deg"].as_f64().unwrap(),
         w1[chosen]
@@ -46,9 +60,15 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
         rep["fidelity"]["milled"]["central_excess"],
         steps[chosen]["central_excess"]
     );
-    // It stopped at the budget or at the first iteration that did not improve.
+    assert_eq!(rep["metrics"]["A_v"], steps[chosen]["A_v"]);
+    assert_eq!(rep["metrics"]["V_count"], steps[chosen]["V_count"]);
+    // It stopped at the budget or at the first iteration that did not improve or lost
+    // design quality.
     if run < 3 {
-        assert!(w1[run] >= w1[chosen] && chosen < run, "{w1:?}");
+        assert!(
+            chosen < run && (w1[run] >= w1[chosen] || !keeps(run)),
+            "{c}"
+        );
     }
 
     // Incremental: every iteration's stages are keyed, so nothing reruns.

@@ -8,6 +8,12 @@
 //! correction, never a distribution the loop produced). The loop keeps the best
 //! iteration and stops at the first one that does not improve on it, or after
 //! `[design] compensation.iterations`.
+//!
+//! An iteration improves only if its designed surface keeps iteration 0's quality per
+//! facet too ([`improves`]): a corrected MFD can be wider or bumpier than the
+//! recentred one, and on small facets (0.254 mm, where the tool blurs most) its
+//! arrangement had more valleys and wall area, which the as-milled W1 alone does not see
+//! (issue 14: +5 % valleys per edge at 300×300 for a better W1).
 
 use super::{FromTile, TileFailure, Wire};
 use crate::engine::Artifact;
@@ -96,13 +102,33 @@ pub(super) fn iteration(
     })
 }
 
-/// The as-milled figures of one iteration (`None` without a simulation).
+/// The as-milled figures of one iteration and its designed A_v and valley count (`None`
+/// without a simulation).
 fn figures(w: &Wire, it: &Iteration) -> Result<Option<rm::CompensationStep>, TileFailure> {
-    let sim = super::value(&w.cx.tile.name, &it.simulate_milled)?;
-    Ok(sim.fidelity.as_ref().map(|f| rm::CompensationStep {
+    let name = &w.cx.tile.name;
+    let sim = super::value(name, &it.simulate_milled)?;
+    let Some(f) = sim.fidelity.as_ref() else {
+        return Ok(None);
+    };
+    Ok(Some(rm::CompensationStep {
         w1_exact_deg: f.w1_exact_deg,
         central_excess: f.central_excess,
+        a_v: super::value(name, &it.integrate)?.metrics.a_v,
+        v_count: super::value(name, &it.arrange)?.annealed.energies.v_count,
     }))
+}
+
+/// How much more wall area (A_v) or valleys (V_count) than iteration 0's a kept
+/// iteration's designed surface may have, relative.
+const DESIGN_TOLERANCE: f64 = 0.01;
+
+/// Whether `next` improves on the best as-milled W1 so far while its designed A_v and
+/// valley count stay within [`DESIGN_TOLERANCE`] of `start`'s (iteration 0's).
+fn improves(next: &rm::CompensationStep, best_w1: f64, start: &rm::CompensationStep) -> bool {
+    let within = |x: f64, x0: f64| x <= x0 * (1.0 + DESIGN_TOLERANCE);
+    next.w1_exact_deg < best_w1
+        && within(next.a_v, start.a_v)
+        && within(next.v_count as f64, start.v_count as f64)
 }
 
 /// Design from `first`, the recentred MFD's samples, and compensate up to `iterations`
@@ -122,7 +148,9 @@ pub(super) fn design_loop(
     };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
-        criterion: "as-milled w1_exact_deg to the reference".into(),
+        criterion: "as-milled w1_exact_deg to the reference, the designed A_v and V_count \
+                    within 1 % of iteration 0's"
+            .into(),
         iterations_run: 0,
         chosen: 0,
         as_milled: vec![start],
@@ -142,7 +170,7 @@ pub(super) fn design_loop(
         let next = iteration(w, &params, Some(sample), first, reference)?;
         let Some(f) = figures(w, &next)? else { break };
         log.iterations_run = k;
-        let improved = f.w1_exact_deg < best_w1;
+        let improved = improves(&f, best_w1, &log.as_milled[0]);
         log.as_milled.push(f);
         if !improved {
             break;

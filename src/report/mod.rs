@@ -287,7 +287,7 @@ fn compensation_html(c: &model::Compensation) -> String {
     let mut h = format!(
         "<h2>Compensation</h2>\n<p>{} corrected iteration(s) after the first; kept: iteration {} \
          (by {}).</p>\n<table>\n<tr><th>iteration</th><th>as-milled exact W1 (°)</th>\
-         <th>as-milled central excess</th></tr>\n",
+         <th>as-milled central excess</th><th>designed A<sub>v</sub></th><th>designed V</th></tr>\n",
         c.iterations_run,
         c.chosen,
         esc(&c.criterion)
@@ -295,9 +295,12 @@ fn compensation_html(c: &model::Compensation) -> String {
     for (k, s) in c.as_milled.iter().enumerate() {
         let mark = if k as u32 == c.chosen { " (kept)" } else { "" };
         h.push_str(&format!(
-            "<tr><td>{k}{mark}</td><td class=\"n\">{}</td><td class=\"n\">{}</td></tr>\n",
+            "<tr><td>{k}{mark}</td><td class=\"n\">{}</td><td class=\"n\">{}</td>\
+             <td class=\"n\">{}</td><td class=\"n\">{}</td></tr>\n",
             num(s.w1_exact_deg, 3),
-            num(s.central_excess, 5)
+            num(s.central_excess, 5),
+            num(s.a_v, 4),
+            s.v_count
         ));
     }
     h.push_str("</table>\n");

@@ -289,12 +289,19 @@ pub struct Compensation {
     pub as_milled: Vec<CompensationStep>,
 }
 
-/// One compensation iteration's as-milled figures (the fields of `fidelity.milled`).
+/// One compensation iteration's as-milled figures (the fields of `fidelity.milled`), and
+/// its designed surface's quality per facet, which a kept iteration may not lose.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CompensationStep {
     pub w1_exact_deg: f64,
     pub central_excess: f64,
+    /// The designed surface's `metrics.A_v`.
+    #[serde(rename = "A_v")]
+    pub a_v: f64,
+    /// The designed arrangement's `metrics.V_count`.
+    #[serde(rename = "V_count")]
+    pub v_count: u64,
 }
 
 /// One arrangement's result: the fidelity fields of `fidelity`, and what milling it costs.

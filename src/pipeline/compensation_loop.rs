@@ -119,8 +119,11 @@ fn figures(w: &Wire, it: &Iteration) -> Result<Option<rm::CompensationStep>, Til
 }
 
 /// How much more wall area (A_v) or valleys (V_count) than iteration 0's a kept
-/// iteration's designed surface may have, relative.
-const DESIGN_TOLERANCE: f64 = 0.01;
+/// iteration's designed surface may have, relative. A 30×30 tile's few hundred valleys
+/// move by a few between samplings: `brushed` keeps its iteration 1 (V_count +1.9 %, A_v
+/// −12 %, as-milled W1 −22 %), the 300×300 spiral of `glint bench scale` does not (A_v
+/// +14 %, valleys per edge +5 %).
+const DESIGN_TOLERANCE: f64 = 0.03;
 
 /// Whether `next` improves on the best as-milled W1 so far while its designed A_v and
 /// valley count stay within [`DESIGN_TOLERANCE`] of `start`'s (iteration 0's).
@@ -149,7 +152,7 @@ pub(super) fn design_loop(
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
         criterion: "as-milled w1_exact_deg to the reference, the designed A_v and V_count \
-                    within 1 % of iteration 0's"
+                    within 3 % of iteration 0's"
             .into(),
         iterations_run: 0,
         chosen: 0,

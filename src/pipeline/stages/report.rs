@@ -111,8 +111,9 @@ impl Stage for ReportStage {
     // 4: the tool-aware comparison (issue 12); 5: figures framed by numbered axes and
     // colour bars (issue 17); 6: the relightable WebGL view, with the facet field embedded
     // (issue 17); 7: the files are blobs in the store (issue 14), same bytes; 8: the
-    // compensation loop's log (issue 12).
-    const VERSION: u32 = 8;
+    // compensation loop's log (issue 12); 9: with each iteration's designed A_v and
+    // V_count (issue 14).
+    const VERSION: u32 = 9;
     type Params = ReportParams;
     type Inputs<'a> = ReportIn<'a>;
     type Output = ReportOut;

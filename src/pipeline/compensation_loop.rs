@@ -127,8 +127,7 @@ impl Measured {
 }
 
 /// Arrange `sample` (`None`: `first`) with `params` and take it through integration,
-/// machining and both simulations: the machining branch and the designed surface's
-/// simulation side by side. The tool-blind comparison's chain is this too.
+/// machining and both simulations. The tool-blind comparison's chain is this too.
 pub(super) fn iteration(
     w: &Wire,
     params: &ArrangeParams,
@@ -136,56 +135,7 @@ pub(super) fn iteration(
     first: &Artifact<SampleStage>,
     reference: &Artifact<ReferenceStage>,
 ) -> Result<Iteration, TileFailure> {
-    let arrange = w.eval_with::<ArrangeStage>(
-        params,
-        ArrangeIn {
-            sample: sample.as_ref().unwrap_or(first),
-        },
-    )?;
-    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
-    let (machining, simulate) = rayon::join(
-        || -> Result<_, TileFailure> {
-            let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
-                integrate: &integrate,
-            })?;
-            let (toolpath, milled) = rayon::join(
-                || {
-                    w.eval::<ToolpathStage>(ToolpathIn {
-                        dropcutter: &dropcutter,
-                        integrate: &integrate,
-                    })
-                },
-                || -> Result<_, TileFailure> {
-                    let milled = w.eval::<MilledStage>(MilledIn {
-                        dropcutter: &dropcutter,
-                    })?;
-                    let simulate_milled = w.eval::<SimulateMilledStage>(SimulateMilledIn {
-                        milled: &milled,
-                        reference,
-                    })?;
-                    Ok((milled, simulate_milled))
-                },
-            );
-            Ok((dropcutter, toolpath?, milled?))
-        },
-        || {
-            w.eval::<SimulateStage>(SimulateIn {
-                integrate: &integrate,
-                reference,
-            })
-        },
-    );
-    let (dropcutter, toolpath, (milled, simulate_milled)) = machining?;
-    Ok(Iteration {
-        sample,
-        arrange,
-        integrate,
-        dropcutter,
-        toolpath,
-        milled,
-        simulate: simulate?,
-        simulate_milled,
-    })
+    measure(w, params, sample, first, reference)?.finish(w, reference)
 }
 
 /// The as-milled figures of one iteration and its designed A_v and valley count (`None`

@@ -545,7 +545,10 @@ fn roughing_passes_come_before_the_finish_and_stay_above_it() {
 #[test]
 fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
     let ws = Workspace::new();
-    let p = ws.write("projects/small.toml", &small_project("small"));
+    // Tile seed 3: a design whose compensation loop keeps iteration 1, so the export's
+    // design can be told from the loop's first.
+    let text = small_project("small").replacen("seed = 2009\n", "seed = 3\n", 1);
+    let p = ws.write("projects/small.toml", &text);
     assert_eq!(build_json(&p, &[], &[]).code, 0);
     let out = ws.path().join("xchk");
     let r = glint()
@@ -608,7 +611,7 @@ fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
     // The exported design is the one the build kept, not the compensation loop's first.
     assert!(
         rep["compensation"]["chosen"].as_u64().unwrap() >= 1,
-        "this project should keep a compensated iteration"
+        "this project should keep a compensated iteration (pick another tile seed)"
     );
     let flat = |v: &serde_json::Value| -> Vec<f64> {
         v.as_array()

@@ -364,7 +364,7 @@ fn bench_raytrace(d: &Design, quick: bool) -> Res<()> {
     let t = Instant::now();
     let r = no_progress(|p| {
         raytrace::simulate(
-            raytrace::SimSurface::Raster(&raster),
+            raytrace::SimSurface::Raster(raster.view()),
             &d.material,
             &params,
             &d.mfd,

@@ -189,6 +189,31 @@ pub struct HeightRaster {
     pub z_mm: Vec<f32>,
 }
 
+impl HeightRaster {
+    /// The raster as a borrowed view, what the tracer and the previews read.
+    pub fn view(&self) -> HeightView<'_> {
+        HeightView {
+            nx: self.nx,
+            ny: self.ny,
+            dx_mm: self.dx_mm,
+            dy_mm: self.dy_mm,
+            z_mm: &self.z_mm,
+        }
+    }
+}
+
+/// A height raster whose samples live elsewhere: in a [`HeightRaster`] or in a memory map
+/// of the as-milled raster's blob (issue 14: a 300×300 tile's raster is not copied into
+/// the stage that reads it). Same layout: `z_mm[j * nx + i]` at `(i·dx_mm, j·dy_mm)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeightView<'a> {
+    pub nx: usize,
+    pub ny: usize,
+    pub dx_mm: f64,
+    pub dy_mm: f64,
+    pub z_mm: &'a [f32],
+}
+
 /// The cutting shape of a tool. Heights of the tool surface are measured up from its lowest
 /// point (the tip), as a function of the distance r from the tool axis.
 #[derive(Clone, Debug, PartialEq)]

@@ -137,6 +137,73 @@ pub fn copy_blob(store: &Store, blob: &Blob, out: &mut dyn Write) -> io::Result<
     }
 }
 
+/// A blob's bytes, read in place: a read-only memory map of the store's file, or the file
+/// read into memory where it cannot be mapped. A stage reads a large input (the as-milled
+/// raster) through it without holding a second copy; the pages are the kernel's, shared
+/// and dropped under memory pressure.
+pub struct BlobBytes {
+    bytes: Bytes,
+}
+
+enum Bytes {
+    Mapped(memmap2::Mmap),
+    Read(Vec<u8>),
+}
+
+impl BlobBytes {
+    pub fn bytes(&self) -> &[u8] {
+        match &self.bytes {
+            Bytes::Mapped(m) => m,
+            Bytes::Read(v) => v,
+        }
+    }
+
+    /// Whether the bytes are a memory map (not a copy).
+    pub fn is_mapped(&self) -> bool {
+        matches!(self.bytes, Bytes::Mapped(_))
+    }
+}
+
+/// Open a blob to read it in place, re-hashed once: an error when it is missing, damaged
+/// or not the handle's length (a damaged blob already makes its stage a miss when the
+/// engine checks a hit; this is the same promise for a blob read later in the build).
+pub fn map_blob(store: &Store, blob: &Blob) -> io::Result<BlobBytes> {
+    let digest = blob.digest();
+    let file = store
+        .object_file(&digest)
+        .map_err(|e| io::Error::other(e.to_string()))?
+        .ok_or_else(|| {
+            io::Error::new(
+                io::ErrorKind::NotFound,
+                format!("cache object {digest} is missing"),
+            )
+        })?;
+    // SAFETY: store objects are immutable once renamed to their digest (every write goes
+    // to a temporary file first) and removing one leaves an open map valid, so the mapped
+    // bytes do not change under the reader; the hash check below catches a file damaged
+    // before it was mapped.
+    let bytes = match blob.len() {
+        0 => Bytes::Read(Vec::new()),
+        _ => match unsafe { memmap2::Mmap::map(&file) } {
+            Ok(m) => Bytes::Mapped(m),
+            Err(_) => {
+                let mut v = Vec::new();
+                io::Read::read_to_end(&mut &file, &mut v)?;
+                Bytes::Read(v)
+            }
+        },
+    };
+    let out = BlobBytes { bytes };
+    let b = out.bytes();
+    if b.len() as u64 != blob.len() || blake3::hash(b) != digest {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("cache object {digest} is damaged"),
+        ));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 #[path = "blob_tests.rs"]
 mod tests;

@@ -219,6 +219,12 @@ impl<S: Stage> Artifact<S> {
             .map_err(StageError::Failed)
     }
 
+    /// A blob the output names, read in place ([`blob::map_blob`]); a missing or damaged
+    /// one is an error, as a vanished output object is.
+    pub fn blob(&self, blob: &Blob) -> Result<blob::BlobBytes, StageError> {
+        blob::map_blob(&self.store, blob).map_err(|e| StageError::Failed(e.to_string()))
+    }
+
     /// The same object, passed where an output of `T` (of the same type) is read: how an
     /// iterated stage feeds its result back (the compensation loop's MFD is sampled like
     /// the recentred one). Keys hash digests, so the reader's key still names this object.

@@ -400,6 +400,17 @@ impl Store {
         }))
     }
 
+    /// The file of an object, to map or read it in place (`None` when missing). The
+    /// caller checks its hash: this only opens it.
+    pub(crate) fn object_file(&self, digest: &Digest) -> Result<Option<File>, StoreError> {
+        let path = self.sharded("cas", &digest.to_hex());
+        match File::open(&path) {
+            Ok(f) => Ok(Some(f)),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(io_err(&path)(e)),
+        }
+    }
+
     /// Read an object and check its hash.
     pub fn get(&self, digest: &Digest) -> Result<Read_, StoreError> {
         let path = self.sharded("cas", &digest.to_hex());

@@ -193,66 +193,128 @@ fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 
 }
 
 /// The as-milled surface on a raster of spacing ≤ `step_mm`, one period of the panel (the
-/// edge x = size is not repeated), heights in the design's z. Raster rows run in parallel,
-/// each independently, so the result does not depend on the thread count.
+/// edge x = size is not repeated), heights in the design's z, whole in memory: the bands of
+/// [`MilledPlan`] in one array (tests and benches; the `milled` stage streams the bands).
 pub fn milled_surface(
     toolpath: &Toolpath,
     tool: &Tool,
     step_mm: f64,
 ) -> Result<HeightRaster, MachiningError> {
-    if !(step_mm.is_finite() && step_mm > 0.0) {
-        return Err(invalid("raster step", format!("{step_mm} mm must be > 0")));
-    }
-    let c = Cutter::from_tool(tool)?;
-    let [sx, sy] = toolpath.size_mm;
-    if !(sx > 0.0 && sy > 0.0) {
-        return Err(invalid("toolpath", "empty panel"));
-    }
-    let (nx, dx) = grid_spacing(sx, step_mm);
-    let (ny, dy) = grid_spacing(sy, step_mm);
-    if (nx as f64) * (ny as f64) > 2.0e9 {
-        return Err(invalid(
-            "raster step",
-            format!("{nx}×{ny} points is too many"),
-        ));
-    }
-    let grids: Vec<SweptPass> = toolpath.passes.iter().filter_map(swept_pass).collect();
-    let top = toolpath.top_mm;
-    // Periodic copies of the panel matter only within the widest radius a position can
-    // still cut from the stock top.
-    let reach = grids
-        .iter()
-        .map(|g| c.radius_for_depth(-g.zmin.min(0.0)))
-        .fold(0.0, f64::max);
-    let shifts = |v: f64, size: f64| {
-        [(-size, v >= size - reach), (0.0, true), (size, v <= reach)]
-            .into_iter()
-            .filter(|s| s.1)
-            .map(move |s| v + s.0)
-    };
-    let mut z = vec![0f32; nx * ny];
-    z.par_chunks_mut(nx).enumerate().for_each(|(j, row)| {
-        let y = j as f64 * dy;
-        for (i, out) in row.iter_mut().enumerate() {
-            let x = i as f64 * dx;
-            let mut best = 0.0; // uncut stock top
-            for g in &grids {
-                for yy in shifts(y, sy) {
-                    for xx in shifts(x, sx) {
-                        best = envelope_at(g, &c, xx, yy, best);
-                    }
-                }
-            }
-            *out = (best + top) as f32;
-        }
-    });
+    let plan = MilledPlan::new(toolpath, tool, step_mm)?;
+    let mut z = vec![0f32; plan.nx * plan.ny];
+    plan.rows(0, &mut z);
     Ok(HeightRaster {
-        nx,
-        ny,
-        dx_mm: dx,
-        dy_mm: dy,
+        nx: plan.nx,
+        ny: plan.ny,
+        dx_mm: plan.dx_mm,
+        dy_mm: plan.dy_mm,
         z_mm: z,
     })
+}
+
+/// The as-milled raster's grid and the swept passes it is computed from, so that rows
+/// can be computed a band at a time (issue 14: at 300×300 the raster is 9 M samples per
+/// period; a band is what the caller streams out before computing the next).
+pub struct MilledPlan {
+    pub nx: usize,
+    pub ny: usize,
+    pub dx_mm: f64,
+    pub dy_mm: f64,
+    cutter: Cutter,
+    grids: Vec<SweptPass>,
+    top: f64,
+    size: [f64; 2],
+    /// Widest radius a position can still cut from the stock top: periodic copies of the
+    /// panel matter only within it.
+    reach: f64,
+}
+
+impl MilledPlan {
+    pub fn new(toolpath: &Toolpath, tool: &Tool, step_mm: f64) -> Result<Self, MachiningError> {
+        if !(step_mm.is_finite() && step_mm > 0.0) {
+            return Err(invalid("raster step", format!("{step_mm} mm must be > 0")));
+        }
+        let cutter = Cutter::from_tool(tool)?;
+        let [sx, sy] = toolpath.size_mm;
+        if !(sx > 0.0 && sy > 0.0) {
+            return Err(invalid("toolpath", "empty panel"));
+        }
+        let (nx, dx_mm) = grid_spacing(sx, step_mm);
+        let (ny, dy_mm) = grid_spacing(sy, step_mm);
+        if (nx as f64) * (ny as f64) > 2.0e9 {
+            return Err(invalid(
+                "raster step",
+                format!("{nx}×{ny} points is too many"),
+            ));
+        }
+        let grids: Vec<SweptPass> = toolpath.passes.iter().filter_map(swept_pass).collect();
+        let reach = grids
+            .iter()
+            .map(|g| cutter.radius_for_depth(-g.zmin.min(0.0)))
+            .fold(0.0, f64::max);
+        Ok(MilledPlan {
+            nx,
+            ny,
+            dx_mm,
+            dy_mm,
+            cutter,
+            grids,
+            top: toolpath.top_mm,
+            size: [sx, sy],
+            reach,
+        })
+    }
+
+    /// Rows `j0 ..` of the raster into `out` (whole rows: `out.len()` a multiple of `nx`,
+    /// at most up to row `ny`). Rows run in parallel, each independently, so a row's
+    /// values depend neither on the thread count nor on the band it is computed in.
+    pub fn rows(&self, j0: usize, out: &mut [f32]) {
+        let (nx, c, reach) = (self.nx, &self.cutter, self.reach);
+        assert!(
+            out.len().is_multiple_of(nx) && j0 + out.len() / nx <= self.ny,
+            "whole rows inside the raster"
+        );
+        let shifts = |v: f64, size: f64| {
+            [(-size, v >= size - reach), (0.0, true), (size, v <= reach)]
+                .into_iter()
+                .filter(|s| s.1)
+                .map(move |s| v + s.0)
+        };
+        let [sx, sy] = self.size;
+        out.par_chunks_mut(nx).enumerate().for_each(|(k, row)| {
+            let y = (j0 + k) as f64 * self.dy_mm;
+            for (i, out) in row.iter_mut().enumerate() {
+                let x = i as f64 * self.dx_mm;
+                let mut best = 0.0; // uncut stock top
+                for g in &self.grids {
+                    for yy in shifts(y, sy) {
+                        for xx in shifts(x, sx) {
+                            best = envelope_at(g, c, xx, yy, best);
+                        }
+                    }
+                }
+                *out = (best + self.top) as f32;
+            }
+        });
+    }
+
+    /// Every row, `band_rows` at a time (the last band may be shorter), each band handed
+    /// to `sink` in order as soon as it is computed; one band's buffer is reused.
+    pub fn bands<E>(
+        &self,
+        band_rows: usize,
+        mut sink: impl FnMut(&[f32]) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let band_rows = band_rows.clamp(1, self.ny);
+        let mut buf = vec![0f32; band_rows * self.nx];
+        for j0 in (0..self.ny).step_by(band_rows) {
+            let rows = band_rows.min(self.ny - j0);
+            let band = &mut buf[..rows * self.nx];
+            self.rows(j0, band);
+            sink(band)?;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -346,6 +408,106 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The bands of `plan`, `band_rows` at a time, concatenated; each band is whole rows.
+    fn banded(plan: &MilledPlan, band_rows: usize) -> (Vec<f32>, Vec<usize>) {
+        let (mut z, mut sizes) = (Vec::new(), Vec::new());
+        plan.bands(band_rows, |band| {
+            assert_eq!(band.len() % plan.nx, 0, "a band is whole rows");
+            sizes.push(band.len() / plan.nx);
+            z.extend_from_slice(band);
+            Ok::<(), ()>(())
+        })
+        .unwrap();
+        (z, sizes)
+    }
+
+    #[test]
+    fn bands_of_any_height_give_the_whole_raster() {
+        let mut rng = Pcg64::seed_from_u64(13);
+        // Off-centre, non-square: 3 × 2 facets of 0.7 mm, so nx ≠ ny and ny = 11 is prime.
+        let field = random_field(&mut rng, 3, 2, 0.7, 0.5);
+        let tool = random_tool(&mut rng, 0);
+        let params = PathParams {
+            step_along_mm: 0.1,
+            step_across_mm: 0.12,
+            ..PathParams::default()
+        };
+        let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
+        let red = reduce_toolpath(&tp, 2e-3).unwrap();
+        let whole = milled_surface(&red, &tool, 0.13).unwrap();
+        let plan = MilledPlan::new(&red, &tool, 0.13).unwrap();
+        assert_eq!((plan.nx, plan.ny), (whole.nx, whole.ny));
+        assert_eq!(
+            plan.ny, 11,
+            "the test wants a row count no band size divides"
+        );
+        for rows in [1, 2, 3, 4, 10, 11, 12, 1000] {
+            let (z, sizes) = banded(&plan, rows);
+            assert_eq!(z, whole.z_mm, "bands of {rows} rows");
+            // Full bands, then the remainder: no row lost or repeated at a boundary.
+            let r = rows.min(plan.ny);
+            assert_eq!(sizes.len(), plan.ny.div_ceil(r), "bands of {rows} rows");
+            assert!(sizes[..sizes.len() - 1].iter().all(|&s| s == r));
+            assert_eq!(sizes.iter().sum::<usize>(), plan.ny);
+        }
+        // A band starting at any row gives that row as the whole raster has it, and the
+        // rows are the envelope itself (brute force), on both sides of a band boundary.
+        for j in [0, 4, 5, 10] {
+            let mut row = vec![0f32; plan.nx];
+            plan.rows(j, &mut row);
+            assert_eq!(row[..], whole.z_mm[j * plan.nx..(j + 1) * plan.nx]);
+            for (i, &v) in row.iter().enumerate() {
+                let (x, y) = (i as f64 * plan.dx_mm, j as f64 * plan.dy_mm);
+                let b = brute(&red, &tool, x, y);
+                assert!((v as f64 - b).abs() < 1e-5, "({x}, {y}): {v} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_one_row_raster_is_one_band() {
+        let mut rng = Pcg64::seed_from_u64(14);
+        let field = random_field(&mut rng, 3, 1, 1.0, 0.5);
+        let tool = random_tool(&mut rng, 1);
+        let params = PathParams {
+            step_along_mm: 0.1,
+            step_across_mm: 0.15,
+            ..PathParams::default()
+        };
+        let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
+        // The raster step is the panel's height: one row of samples.
+        let plan = MilledPlan::new(&tp, &tool, 1.0).unwrap();
+        assert_eq!((plan.nx, plan.ny), (3, 1));
+        for rows in [1, 5] {
+            let (z, sizes) = banded(&plan, rows);
+            assert_eq!(sizes, vec![1]);
+            for (i, &v) in z.iter().enumerate() {
+                let b = brute(&tp, &tool, i as f64 * plan.dx_mm, 0.0);
+                assert!((v as f64 - b).abs() < 1e-5, "sample {i}: {v} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_failing_sink_stops_the_bands() {
+        let mut rng = Pcg64::seed_from_u64(15);
+        let field = random_field(&mut rng, 2, 2, 1.0, 0.4);
+        let tool = random_tool(&mut rng, 2);
+        let tp = no_progress(|p| drop_cutter(&field, &tool, &PathParams::default(), p)).unwrap();
+        let plan = MilledPlan::new(&tp, &tool, 0.2).unwrap();
+        let mut calls = 0;
+        let r = plan.bands(2, |_| {
+            calls += 1;
+            if calls == 2 {
+                Err("disk full")
+            } else {
+                Ok(())
+            }
+        });
+        assert_eq!(r, Err("disk full"));
+        assert_eq!(calls, 2, "no band is computed after the sink fails");
     }
 
     #[test]

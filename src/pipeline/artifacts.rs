@@ -6,9 +6,10 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::design::{arrange, integrate};
-use crate::engine::Blob;
+use crate::engine::blob::BlobBytes;
+use crate::engine::{Artifact, Blob, Stage, StageError};
 use crate::machining;
-use crate::types::{FacetField, SlopeField};
+use crate::types::{FacetField, HeightView, SlopeField};
 use crate::verify;
 
 /// The annealed arrangement and, as the paper's reference, a random one of the same samples.
@@ -74,4 +75,89 @@ pub struct ReportOut {
     pub files: Vec<(String, Blob)>,
     pub figures: BTreeMap<String, f64>,
     pub warnings: Vec<String>,
+}
+
+/// The as-milled raster (one period, DESIGN.md "surface, toolpath"): its grid, and its
+/// samples as a blob of little-endian f32, row-major (`z[j·nx + i]` at (i·dx, j·dy)), the
+/// bytes of `export-sim`'s `milled.f32`. The stage writes it a band of rows at a time and
+/// readers map it ([`MilledHeights`]), so no stage holds the raster whole (issue 14).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MilledOut {
+    pub nx: usize,
+    pub ny: usize,
+    pub dx_mm: f64,
+    pub dy_mm: f64,
+    pub heights: Blob,
+}
+
+/// The samples of a [`MilledOut`] read in place: the mapped blob viewed as `f32`s, or a
+/// decoded copy where the bytes cannot be viewed so (not mapped and misaligned, or a
+/// big-endian machine).
+pub struct MilledHeights {
+    grid: (usize, usize, f64, f64),
+    bytes: BlobBytes,
+    decoded: Option<Vec<f32>>,
+}
+
+impl MilledHeights {
+    /// Wrap the blob's bytes; an error when their length is not nx·ny samples.
+    pub fn new(out: &MilledOut, bytes: BlobBytes) -> Result<Self, String> {
+        let n = out.nx.checked_mul(out.ny).and_then(|n| n.checked_mul(4));
+        if n != Some(bytes.bytes().len()) {
+            return Err(format!(
+                "the as-milled raster holds {} bytes, not {}×{} samples",
+                bytes.bytes().len(),
+                out.nx,
+                out.ny
+            ));
+        }
+        let viewable = cfg!(target_endian = "little")
+            && bytemuck::try_cast_slice::<u8, f32>(bytes.bytes()).is_ok();
+        let decoded = (!viewable).then(|| {
+            bytes
+                .bytes()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        });
+        Ok(MilledHeights {
+            grid: (out.nx, out.ny, out.dx_mm, out.dy_mm),
+            bytes,
+            decoded,
+        })
+    }
+
+    /// The raster as the core reads it.
+    pub fn view(&self) -> HeightView<'_> {
+        let z_mm: &[f32] = match &self.decoded {
+            Some(v) => v,
+            None => bytemuck::cast_slice(self.bytes.bytes()),
+        };
+        let (nx, ny, dx_mm, dy_mm) = self.grid;
+        HeightView {
+            nx,
+            ny,
+            dx_mm,
+            dy_mm,
+            z_mm,
+        }
+    }
+
+    /// Whether the samples are read through a memory map (not a copy).
+    pub fn is_mapped(&self) -> bool {
+        self.bytes.is_mapped() && self.decoded.is_none()
+    }
+
+    /// The blob's bytes (little-endian f32, row-major).
+    pub fn bytes(&self) -> &[u8] {
+        self.bytes.bytes()
+    }
+}
+
+/// Read a `milled` artifact's raster in place: its grid and its mapped samples.
+pub fn milled_heights<S: Stage<Output = MilledOut>>(
+    a: &Artifact<S>,
+) -> Result<MilledHeights, StageError> {
+    let out = a.value()?;
+    MilledHeights::new(&out, a.blob(&out.heights)?).map_err(StageError::Failed)
 }

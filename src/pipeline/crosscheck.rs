@@ -130,7 +130,8 @@ fn tile_files(
     let simulate_milled =
         traced.eval::<SimulateMilledStage>(SimulateMilledIn { milled, reference })?;
     let f = &super::value(t, integrate)?.facets;
-    let m = super::value(t, milled)?;
+    let m = super::milled_heights(t, milled)?;
+    let m_view = m.view();
     let grid = super::value(t, reference)?;
     let p = <SimulateStage as Stage>::Params::from_tile(traced_cx);
     let [az, el] = p.light_deg.value.map(f64::to_radians);
@@ -139,8 +140,11 @@ fn tile_files(
         "w": f.w, "h": f.h, "facet_size_mm": f.facet_size_mm,
         "p": f.p, "q": f.q, "z_mm": f.z_mm,
     });
-    let milled_head = json!({ "nx": m.nx, "ny": m.ny, "dx_mm": m.dx_mm, "dy_mm": m.dy_mm });
-    let heights: Vec<u8> = m.z_mm.iter().flat_map(|z| z.to_le_bytes()).collect();
+    let milled_head = json!({
+        "nx": m_view.nx, "ny": m_view.ny, "dx_mm": m_view.dx_mm, "dy_mm": m_view.dy_mm,
+    });
+    // The blob is already milled.f32's bytes (little-endian f32, row-major).
+    let heights = m.bytes().to_vec();
     let glint = json!({
         "project": cx.project.file.project.name,
         "tile": t,

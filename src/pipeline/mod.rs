@@ -73,6 +73,18 @@ fn value<S: Stage>(tile: &str, a: &Artifact<S>) -> Result<Arc<S::Output>, TileFa
     })
 }
 
+/// [`artifacts::milled_heights`], failing as [`value`] does.
+fn milled_heights(
+    tile: &str,
+    a: &Artifact<MilledStage>,
+) -> Result<artifacts::MilledHeights, TileFailure> {
+    artifacts::milled_heights(a).map_err(|error| TileFailure {
+        tile: tile.to_string(),
+        stage: MilledStage::NAME.to_string(),
+        error,
+    })
+}
+
 /// Evaluates stages of one tile: parameters from the tile's context, inputs as given.
 struct Wire<'a> {
     engine: &'a Engine<'a>,

@@ -24,27 +24,8 @@ fn read(store: &Store, blob: &Blob) -> Vec<u8> {
     bytes
 }
 
-#[test]
-fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt() {
-    let project = tiny();
-    let cx = TileContext::new(&project, &project.tiles[0]).unwrap();
-    let cache = tempfile::tempdir().unwrap();
-    let store = Store::open(cache.path()).unwrap();
-    let events = Events(Mutex::new(Vec::new()));
-    let engine = Engine {
-        store: store.clone(),
-        project: "tiny".into(),
-        sink: &events,
-        cancel: Arc::new(AtomicBool::new(false)),
-        dry_run: false,
-        remote: None,
-        inflight: InFlight::default(),
-    };
-    let w = Wire {
-        engine: &engine,
-        cx: &cx,
-        label: "t",
-    };
+/// The tile's stages up to the drop-cutter.
+fn drop_cutter_chain(w: &Wire) -> (Artifact<IntegrateStage>, Artifact<DropCutterStage>) {
     let target = w.eval::<TargetStage>(()).unwrap();
     let deconvolve = w
         .eval::<DeconvolveStage>(DeconvolveIn { target: &target })
@@ -70,6 +51,31 @@ fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt(
             integrate: &integrate,
         })
         .unwrap();
+    (integrate, dropcutter)
+}
+
+#[test]
+fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt() {
+    let project = tiny();
+    let cx = TileContext::new(&project, &project.tiles[0]).unwrap();
+    let cache = tempfile::tempdir().unwrap();
+    let store = Store::open(cache.path()).unwrap();
+    let events = Events(Mutex::new(Vec::new()));
+    let engine = Engine {
+        store: store.clone(),
+        project: "tiny".into(),
+        sink: &events,
+        cancel: Arc::new(AtomicBool::new(false)),
+        dry_run: false,
+        remote: None,
+        inflight: InFlight::default(),
+    };
+    let w = Wire {
+        engine: &engine,
+        cx: &cx,
+        label: "t",
+    };
+    let (integrate, dropcutter) = drop_cutter_chain(&w);
     let toolpath_in = ToolpathIn {
         dropcutter: &dropcutter,
         integrate: &integrate,
@@ -111,5 +117,94 @@ fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt(
     assert!(
         matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
         if stage == "toolpath")
+    );
+}
+
+#[test]
+fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
+    let project = tiny();
+    let cx = TileContext::new(&project, &project.tiles[0]).unwrap();
+    let cache = tempfile::tempdir().unwrap();
+    let store = Store::open(cache.path()).unwrap();
+    let events = Events(Mutex::new(Vec::new()));
+    let engine = Engine {
+        store: store.clone(),
+        project: "tiny".into(),
+        sink: &events,
+        cancel: Arc::new(AtomicBool::new(false)),
+        dry_run: false,
+        remote: None,
+        inflight: InFlight::default(),
+    };
+    let w = Wire {
+        engine: &engine,
+        cx: &cx,
+        label: "t",
+    };
+    let (_, dropcutter) = drop_cutter_chain(&w);
+    let milled_in = MilledIn {
+        dropcutter: &dropcutter,
+    };
+    let milled = w.eval::<MilledStage>(milled_in).unwrap();
+
+    // The raster the core computes whole in memory, with the stage's parameters.
+    let p = <MilledStage as Stage>::Params::from_tile(&cx);
+    let step = if *p.milled_step > 0.0 {
+        *p.milled_step
+    } else {
+        p.step_along.max(*p.step_across)
+    };
+    let mm = p.units.mm();
+    let whole = crate::machining::milled_surface(
+        &dropcutter.value().unwrap(),
+        &p.tool.to_tool(mm),
+        step * mm,
+    )
+    .unwrap();
+    assert!(whole.nx * whole.ny > 1000, "a real raster");
+    let heights = artifacts::milled_heights(&milled).unwrap();
+    assert!(cfg!(not(unix)) || heights.is_mapped(), "read through a map");
+    assert_eq!(heights.view(), whole.view());
+    let le: Vec<u8> = whole.z_mm.iter().flat_map(|z| z.to_le_bytes()).collect();
+    assert_eq!(heights.bytes(), &le[..]);
+    drop(heights);
+
+    // Damage the raster in the cache: reading it fails, and the next evaluation rebuilds it.
+    let blob = milled.value().unwrap().heights;
+    let hex = blob.digest().to_hex();
+    let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
+    let mut bytes = std::fs::read(&object).unwrap();
+    let at = bytes.len() / 2 + 1;
+    bytes[at] ^= 0x40;
+    std::fs::write(&object, &bytes).unwrap();
+    let err = artifacts::milled_heights(&milled)
+        .err()
+        .expect("a damaged raster is no view");
+    assert!(err.to_string().contains("damaged"), "{err}");
+    let again = w.eval::<MilledStage>(milled_in).unwrap();
+    assert_eq!(again.digest, milled.digest);
+    assert_eq!(
+        artifacts::milled_heights(&again).unwrap().view(),
+        whole.view()
+    );
+    {
+        let seen = events.0.lock().unwrap();
+        assert!(seen.iter().any(|e| matches!(e,
+            Event::CacheCorrupt { stage, object, .. }
+                if stage == "milled" && *object == hex.to_string())));
+        assert!(
+            matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
+            if stage == "milled")
+        );
+    }
+
+    // A missing raster: an error to read, rebuilt by the next evaluation.
+    std::fs::remove_file(&object).unwrap();
+    assert!(artifacts::milled_heights(&again).is_err());
+    let third = w.eval::<MilledStage>(milled_in).unwrap();
+    assert_eq!(third.digest, milled.digest);
+    assert_eq!(
+        artifacts::milled_heights(&third).unwrap().view(),
+        whole.view()
     );
 }

@@ -88,7 +88,7 @@ pub fn bench_throughput(rays: u64, seed: u64) -> Result<BenchFigures, SimError> 
         ))
     };
     let (fr, fm) = time(SimSurface::Facets(&field))?;
-    let (rr, rm) = time(SimSurface::Raster(&raster))?;
+    let (rr, rm) = time(SimSurface::Raster(raster.view()))?;
     Ok(BenchFigures {
         rays,
         facets_rays_per_s: fr,

@@ -25,9 +25,7 @@
 use super::detector::{Detectors, Event, Exitant, Rim, Tally};
 use super::optics::{sample_lobe, Conductor};
 use super::surfaces::{trace_segment, FacetTile, RasterTile, Ray, Segment, Tile};
-use crate::types::{
-    Cancelled, FacetField, HeightRaster, LightSetup, Material, Progress, SlopeGrid,
-};
+use crate::types::{Cancelled, FacetField, HeightView, LightSetup, Material, Progress, SlopeGrid};
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -45,7 +43,7 @@ const WAVE: usize = 32;
 pub enum SimSurface<'a> {
     Facets(&'a FacetField),
     /// One period: sample (i, j) at (i·dx, j·dy), i < nx, j < ny (see `surfaces`).
-    Raster(&'a HeightRaster),
+    Raster(HeightView<'a>),
 }
 
 /// Parameters of one simulation.
@@ -305,7 +303,7 @@ fn check_facets(f: &FacetField) -> Result<(), SimError> {
     Ok(())
 }
 
-fn check_raster(r: &HeightRaster) -> Result<(), SimError> {
+fn check_raster(r: &HeightView) -> Result<(), SimError> {
     let n = r.nx.checked_mul(r.ny).unwrap_or(0);
     if n == 0 || r.z_mm.len() != n {
         return invalid("height raster is empty or its array does not have nx·ny entries");
@@ -398,7 +396,7 @@ pub fn simulate(
             run(&tile, &su, params, progress)
         }
         SimSurface::Raster(r) => {
-            check_raster(r)?;
+            check_raster(&r)?;
             let top = r.z_mm.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)) as f64;
             let bottom = r.z_mm.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
             let period = (r.nx as f64 * r.dx_mm, r.ny as f64 * r.dy_mm);

@@ -1,5 +1,5 @@
 use super::*;
-use crate::types::{no_progress, Lobe};
+use crate::types::{no_progress, HeightRaster, Lobe};
 use crate::verify::bench::{bench_random_tile, bench_throughput, rasterize_facets};
 use crate::verify::optics::conductor_fresnel;
 
@@ -149,7 +149,7 @@ fn milled_rasters_have_no_seam() {
     let r = mill(&flat);
     assert_eq!((r.nx, r.ny), (50, 50), "one period: x = 2 mm is x = 0");
     let grid = SlopeGrid::zeros(24, 0.08);
-    let sim = run_sim(SimSurface::Raster(&r), &m, &params(100_000, 3), &grid);
+    let sim = run_sim(SimSurface::Raster(r.view()), &m, &params(100_000, 3), &grid);
     let d = l1(&sim.exit, &lobe_on_grid(sigma, &grid));
     assert!(d < 0.05, "L1 to the lobe {d}");
     let view = lobe_on_grid(sigma, &grid);
@@ -162,7 +162,7 @@ fn milled_rasters_have_no_seam() {
     let r = mill(&saw);
     assert_eq!((r.nx, r.ny), (75, 50));
     let grid = SlopeGrid::zeros(32, 0.4);
-    let sim = run_sim(SimSurface::Raster(&r), &m, &params(100_000, 4), &grid);
+    let sim = run_sim(SimSurface::Raster(r.view()), &m, &params(100_000, 4), &grid);
     let central = crate::verify::detector::cone_fraction(&sim.specular_hist, 2.0);
     assert!(central < 1e-3, "central energy {central}");
     let (i, j) = grid.cell_of(0.2, 0.0).unwrap();
@@ -296,7 +296,12 @@ fn v_groove_double_bounce_fraction_matches_closed_form() {
         assert_eq!(sim.bounce_counts[3], 0);
         // The same groove as a raster (the kink on a raster column) is exact too.
         let r = rasterize_facets(&f, 64, 4);
-        let sim = run_sim(SimSurface::Raster(&r), &material(0.0), &params(n, 4), &grid);
+        let sim = run_sim(
+            SimSurface::Raster(r.view()),
+            &material(0.0),
+            &params(n, 4),
+            &grid,
+        );
         let got = sim.bounce_counts[2] as f64 / n as f64;
         assert!((got - want).abs() < tol, "raster β {beta}: {got} vs {want}");
         // With one bounce allowed, exactly the double-bounce rays are truncated.
@@ -337,7 +342,7 @@ fn energy_is_conserved_and_results_are_thread_count_independent() {
             .num_threads(threads)
             .build()
             .unwrap();
-        pool.install(|| run_sim(SimSurface::Raster(&r), &m, &p, &grid))
+        pool.install(|| run_sim(SimSurface::Raster(r.view()), &m, &p, &grid))
     };
     let (ra, rb) = (go_r(1), go_r(2));
     assert_eq!(
@@ -362,7 +367,7 @@ fn raster_and_facets_of_the_same_surface_agree() {
     let grid = SlopeGrid::zeros(24, 0.6);
     let m = material(2.0);
     let a = run_sim(SimSurface::Facets(&f), &m, &params(40_000, 1), &grid);
-    let b = run_sim(SimSurface::Raster(&r), &m, &params(40_000, 2), &grid);
+    let b = run_sim(SimSurface::Raster(r.view()), &m, &params(40_000, 2), &grid);
     let c = run_sim(SimSurface::Facets(&f), &m, &params(40_000, 3), &grid);
     let l1 = |x: &SlopeGrid, y: &SlopeGrid| -> f64 {
         let (tx, ty) = (x.total(), y.total());
@@ -458,7 +463,7 @@ fn cancellation_and_bad_input_are_errors() {
         dy_mm: 0.1,
         z_mm: vec![0.0, f32::NAN, 0.0, 0.0],
     };
-    assert!(bad(SimSurface::Raster(&r), &m, &p, &grid));
+    assert!(bad(SimSurface::Raster(r.view()), &m, &p, &grid));
 }
 
 #[test]

@@ -14,7 +14,7 @@
 //!   triangulated surface is continuous, so it has no walls; it reproduces any surface that
 //!   is piecewise planar on the raster exactly. No allocation per ray.
 
-use crate::types::{FacetField, HeightRaster};
+use crate::types::{FacetField, HeightView};
 use glam::DVec3;
 
 /// Cell steps per ray segment before a ray is declared lost (grazing rays only).
@@ -139,7 +139,7 @@ impl Tile for FacetTile<'_> {
 }
 
 pub(crate) struct RasterTile<'a> {
-    pub r: &'a HeightRaster,
+    pub r: HeightView<'a>,
     pub top: f64,
 }
 
@@ -293,6 +293,7 @@ pub(crate) fn trace_segment<T: Tile>(tile: &T, ray: &Ray) -> Segment {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::types::HeightRaster;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
 
@@ -405,7 +406,7 @@ mod tests {
             z_mm: z,
         };
         let top = r.z_mm.iter().cloned().fold(f32::MIN, f32::max) as f64;
-        let tile = RasterTile { r: &r, top };
+        let tile = RasterTile { r: r.view(), top };
         let h = |x: f64, y: f64| tri_height(&r, x, y);
         for ray in random_rays(300, top, (1.4, 1.25), 2) {
             let Segment::Hit { t, n } = trace_segment(&tile, &ray) else {

@@ -4,17 +4,17 @@
 use serde::Serialize;
 
 use super::failed;
+use crate::engine::blob::write_failed;
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::machining::{self, MachiningError};
-use crate::pipeline::artifacts::{GcodeOut, SurfaceOut};
+use crate::pipeline::artifacts::{GcodeOut, MilledOut, SurfaceOut};
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::IntegrateStage;
 use crate::project::model::{
     DialectDef, DirectionDef, MillingDef, PassesDef, RoughingDef, StockDef, ToolDef, Units,
 };
 use crate::project::Sourced;
-use crate::types::HeightRaster;
 
 fn machining_failed(e: MachiningError) -> StageError {
     match e {
@@ -22,6 +22,10 @@ fn machining_failed(e: MachiningError) -> StageError {
         e => failed(e),
     }
 }
+
+/// Samples of the as-milled raster computed and written per band (1 M samples, 4 MiB):
+/// enough rows for both cores, a bounded buffer whatever the raster's size.
+const MILLED_BAND_SAMPLES: usize = 1 << 20;
 
 /// The designed surface as a binary STL and a 16-bit height PNG at the machine step.
 pub struct SurfaceStage;
@@ -350,12 +354,14 @@ impl Stage for MilledStage {
     const NAME: &'static str = "milled";
     // 2: follows the moves between kept vertices (issue 10).
     // 3: one period, no repeated edge; periodic envelope at the edges (issue 11).
-    const VERSION: u32 = 3;
+    // 4: the raster is a blob of little-endian f32 written a band of rows at a time, the
+    //    grid in the output (issue 14); same samples.
+    const VERSION: u32 = 4;
     const LONG: bool = true;
     type Params = MilledParams;
     type Inputs<'a> = MilledIn<'a>;
-    type Output = HeightRaster;
-    fn run(p: &MilledParams, i: &MilledIn, _: &StageCtx) -> Result<Self::Output, StageError> {
+    type Output = MilledOut;
+    fn run(p: &MilledParams, i: &MilledIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let tp = i.dropcutter.value()?;
         let step = if *p.milled_step > 0.0 {
             *p.milled_step
@@ -363,7 +369,27 @@ impl Stage for MilledStage {
             p.step_along.max(*p.step_across)
         };
         let mm = p.units.mm();
-        machining::milled::milled_surface(&tp, &p.tool.to_tool(mm), step * mm)
-            .map_err(machining_failed)
+        let plan = machining::milled::MilledPlan::new(&tp, &p.tool.to_tool(mm), step * mm)
+            .map_err(machining_failed)?;
+        let (heights, ()) = ctx.blob(|w| {
+            let (mut bytes, mut done) = (Vec::new(), 0);
+            plan.bands(MILLED_BAND_SAMPLES.div_ceil(plan.nx), |band| {
+                if ctx.progress.cancelled() {
+                    return Err(StageError::Cancelled);
+                }
+                done += band.len();
+                (ctx.progress.report)(done as f64 / (plan.nx * plan.ny) as f64);
+                bytes.clear();
+                bytes.extend(band.iter().flat_map(|z| z.to_le_bytes()));
+                w.write_all(&bytes).map_err(write_failed)
+            })
+        })?;
+        Ok(MilledOut {
+            nx: plan.nx,
+            ny: plan.ny,
+            dx_mm: plan.dx_mm,
+            dy_mm: plan.dy_mm,
+            heights,
+        })
     }
 }

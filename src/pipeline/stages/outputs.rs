@@ -7,7 +7,7 @@ use super::failed;
 use crate::engine::blob::BlobSink;
 use crate::engine::{Blob, Stage, StageCtx, StageError};
 use crate::inputs;
-use crate::pipeline::artifacts::Files;
+use crate::pipeline::artifacts::{milled_heights, Files};
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::{
     ArrangeStage, DeconvolveStage, IntegrateStage, RecenterStage, ReferenceStage, SampleStage,
@@ -60,7 +60,7 @@ impl Stage for PreviewStage {
     type Output = Blob;
     fn run(p: &PreviewParams, i: &PreviewIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         let f = &i.integrate.value()?.facets;
-        let milled = i.milled.value()?;
+        let milled = milled_heights(i.milled)?;
         let finish = Finish {
             base_color: *p.base_color,
             roughness: *p.roughness,
@@ -71,7 +71,7 @@ impl Stage for PreviewStage {
             generator: format!("glint {}", *p.glint_version),
         };
         let (glb, ()) =
-            ctx.blob(|w| glb::glb_to(f, &finish, Some(&milled), &opts, w).map_err(failed))?;
+            ctx.blob(|w| glb::glb_to(f, &finish, Some(milled.view()), &opts, w).map_err(failed))?;
         Ok(glb)
     }
 }
@@ -246,7 +246,8 @@ impl Stage for ImagesStage {
         let samples = i.sample.value()?;
         let arranged = i.arrange.value()?;
         let integrated = i.integrate.value()?;
-        let milled = i.milled.value()?;
+        let milled_heights = milled_heights(i.milled)?;
+        let milled = milled_heights.view();
         let px = 384;
         out.add(
             captions::target(&target),

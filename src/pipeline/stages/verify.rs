@@ -6,7 +6,7 @@ use serde::Serialize;
 use super::failed;
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
-use crate::pipeline::artifacts::SimOut;
+use crate::pipeline::artifacts::{milled_heights, SimOut};
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::{IntegrateStage, ReferenceStage};
 use crate::pipeline::stages::machining::MilledStage;
@@ -167,8 +167,8 @@ impl Stage for SimulateMilledStage {
         if *p.rays == 0 {
             return Ok(SKIPPED);
         }
-        let milled = i.milled.value()?;
+        let milled = milled_heights(i.milled)?;
         let reference = i.reference.value()?;
-        simulate(p, SimSurface::Raster(&milled), &reference, ctx)
+        simulate(p, SimSurface::Raster(milled.view()), &reference, ctx)
     }
 }

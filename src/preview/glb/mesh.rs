@@ -5,7 +5,7 @@ use glam::DVec3;
 
 use super::MILLED_MAX_GRID;
 use crate::preview::{check_finite, PreviewError};
-use crate::types::{FacetField, HeightRaster};
+use crate::types::{FacetField, HeightView};
 
 /// Height differences below this (mm) are treated as "the planes meet": no wall.
 const WALL_EPS_MM: f64 = 1e-6;
@@ -262,7 +262,7 @@ pub(super) fn tile_mesh(f: &FacetField, floor: f64) -> MeshBuf {
     m
 }
 
-pub(super) fn validate_raster(r: &HeightRaster) -> Result<(), PreviewError> {
+pub(super) fn validate_raster(r: &HeightView) -> Result<(), PreviewError> {
     if r.nx < 2 || r.ny < 2 {
         return Err(PreviewError::BadSize {
             what: "milled raster",
@@ -306,7 +306,7 @@ pub(super) fn decimate(n: usize, max: usize) -> Vec<usize> {
 }
 
 /// The as-milled raster as a smooth-shaded height sheet (decimated), glint frame.
-pub(super) fn raster_mesh(r: &HeightRaster) -> MeshBuf {
+pub(super) fn raster_mesh(r: &HeightView) -> MeshBuf {
     let xs = decimate(r.nx, MILLED_MAX_GRID);
     let ys = decimate(r.ny, MILLED_MAX_GRID);
     let z = |i: usize, j: usize| r.z_mm[j * r.nx + i] as f64;

@@ -13,7 +13,7 @@ mod mesh;
 mod panel;
 
 use super::{check_finite, PreviewError};
-use crate::types::{FacetField, HeightRaster};
+use crate::types::{FacetField, HeightView};
 use gltf_json as json;
 use json::validation::Checked::Valid;
 use json::validation::USize64;
@@ -206,7 +206,7 @@ fn clamp01(v: f64) -> f32 {
 pub fn glb(
     facets: &FacetField,
     material: &Finish,
-    milled: Option<&HeightRaster>,
+    milled: Option<HeightView<'_>>,
     opts: &GlbOptions,
 ) -> Result<Vec<u8>, PreviewError> {
     let mut out = Vec::new();
@@ -221,7 +221,7 @@ pub fn glb(
 pub fn glb_to(
     facets: &FacetField,
     material: &Finish,
-    milled: Option<&HeightRaster>,
+    milled: Option<HeightView<'_>>,
     opts: &GlbOptions,
     out: &mut dyn Write,
 ) -> Result<(), PreviewError> {
@@ -246,7 +246,7 @@ pub fn glb_to(
     }
     check_finite("material roughness", material.roughness)?;
     if let Some(r) = milled {
-        validate_raster(r)?;
+        validate_raster(&r)?;
     }
 
     let floor = facets.bottom_mm() - base;
@@ -311,7 +311,7 @@ pub fn glb_to(
         scene_nodes = vec![parent];
     }
     if let Some(r) = milled {
-        let rm = raster_mesh(r);
+        let rm = raster_mesh(&r);
         let mi = push_mesh(&mut root, &mut bin, &rm, mat)?;
         let gap = 0.1 * tw_m;
         let node = root.push(json::Node {
@@ -392,6 +392,7 @@ fn write_glb_to(
 mod tests {
     use super::mesh::decimate;
     use super::*;
+    use crate::types::HeightRaster;
     use glam::DVec3;
     use rand::{Rng, SeedableRng};
 
@@ -587,7 +588,7 @@ mod tests {
                 .map(|k| f.height_at((k % nx) as f64 * 2.5 / (nx - 1) as f64, 0.0) as f32)
                 .collect(),
         };
-        let bytes = glb(&f, &material(), Some(&raster), &GlbOptions::default()).unwrap();
+        let bytes = glb(&f, &material(), Some(raster.view()), &GlbOptions::default()).unwrap();
         let r = read(&bytes);
         let node = r
             .doc
@@ -674,7 +675,7 @@ mod tests {
             dy_mm: 0.1,
             z_mm: vec![0.0; 8],
         };
-        assert!(glb(&f, &mat, Some(&r), &o).is_err());
+        assert!(glb(&f, &mat, Some(r.view()), &o).is_err());
         let empty = FacetField {
             w: 0,
             h: 0,
@@ -706,7 +707,7 @@ mod tests {
         let cases = [
             ("plain", [1, 1], None, None),
             ("tiled_base", [3, 3], Some(1.0), None),
-            ("milled", [2, 2], Some(0.5), Some(&raster)),
+            ("milled", [2, 2], Some(0.5), Some(raster.view())),
         ];
         for (name, tiling, base, milled) in cases {
             let opts = GlbOptions {

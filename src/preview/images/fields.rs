@@ -5,7 +5,7 @@ use super::{ScaledPng, BLACK, WHITE};
 use crate::preview::colormap::{hsv, inferno, shade};
 use crate::preview::draw::Canvas;
 use crate::preview::{check_finite, check_side, PreviewError, MAX_SIDE};
-use crate::types::{FacetField, HeightRaster, SlopeField};
+use crate::types::{FacetField, HeightView, SlopeField};
 
 /// The arranged slope field (paper §3.3, Fig. 4): one px_per_facet block per facet, facet
 /// row y = 0 at the bottom (y points away, as in the height figures). Hue = slope direction
@@ -164,7 +164,7 @@ pub fn heights_png(facets: &FacetField, px: usize) -> Result<ScaledPng, PreviewE
 /// A height raster (e.g. the as-milled surface, DESIGN.md §2 "surface, toolpath") in the
 /// same style as [`heights_png`]: nearest sample, slopes by central differences. The range
 /// is the raster's min and max height.
-pub fn raster_png(raster: &HeightRaster, px: usize) -> Result<ScaledPng, PreviewError> {
+pub fn raster_png(raster: &HeightView, px: usize) -> Result<ScaledPng, PreviewError> {
     check_side("raster nx", raster.nx)?;
     check_side("raster ny", raster.ny)?;
     check_side("raster px", px)?;
@@ -185,7 +185,7 @@ pub fn raster_png(raster: &HeightRaster, px: usize) -> Result<ScaledPng, Preview
         }
     }
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &z in &raster.z_mm {
+    for &z in raster.z_mm {
         check_finite("raster z_mm", z as f64)?;
         lo = lo.min(z as f64);
         hi = hi.max(z as f64);

@@ -241,7 +241,7 @@ mod tests {
                 .map(|k| if k % nx < 25 { 0.0 } else { 1.0 })
                 .collect(),
         };
-        let out = raster_png(&raster, 98).unwrap();
+        let out = raster_png(&raster.view(), 98).unwrap();
         assert_eq!((out.min, out.max), (0.0, 1.0));
         let c = decode(&out.png);
         // The raster spans (n − 1)·d: 4.9 mm × 2.4 mm → 98 × 48 px.
@@ -253,7 +253,7 @@ mod tests {
             z_mm: vec![0.0; 3],
             ..raster
         };
-        assert!(raster_png(&bad, 98).is_err());
+        assert!(raster_png(&bad.view(), 98).is_err());
     }
 
     #[test]
@@ -405,7 +405,9 @@ mod timing {
             arrangement_png(&field, 16).unwrap()
         });
         time("heights_512", &|| heights_png(&facets, 512).unwrap());
-        time("raster_600_512", &|| raster_png(&raster, 512).unwrap());
+        time("raster_600_512", &|| {
+            raster_png(&raster.view(), 512).unwrap()
+        });
         time("trace_640x320", &|| trace_png(&trace, 640, 320).unwrap());
         time("wall_128", &|| wall_png(&wall, 128).unwrap());
         println!("written to {dir:?}");

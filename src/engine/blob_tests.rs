@@ -156,3 +156,34 @@ fn a_damaged_blob_is_a_miss_that_reruns_the_stage() {
     e.eval::<Program>("t", &p, &()).unwrap();
     assert_eq!(runs() - before, 3);
 }
+
+#[test]
+fn a_mapped_blob_is_its_bytes_and_a_damaged_or_missing_one_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let sink = BlobSink::new(&store);
+    let bytes: Vec<u8> = (0..300_000u32)
+        .flat_map(|i| (i as f32).to_le_bytes())
+        .collect();
+    let blob = sink.bytes(&bytes).unwrap();
+    let mapped = map_blob(&store, &blob).unwrap();
+    assert_eq!(mapped.bytes(), &bytes[..]);
+    assert!(cfg!(not(unix)) || mapped.is_mapped());
+    drop(mapped);
+    // An empty blob is not mapped (a zero-length map fails) but reads as empty.
+    let empty = sink.bytes(&[]).unwrap();
+    assert!(map_blob(&store, &empty).unwrap().bytes().is_empty());
+
+    let hex = blob.digest().to_hex();
+    let object = dir.path().join("cas").join(&hex[..2]).join(hex.as_str());
+    let mut damaged = bytes.clone();
+    damaged[123_457] ^= 1;
+    std::fs::write(&object, &damaged).unwrap();
+    let e = map_blob(&store, &blob).err().expect("damaged");
+    assert_eq!(e.kind(), io::ErrorKind::InvalidData);
+    std::fs::write(&object, &bytes[..bytes.len() - 4]).unwrap();
+    assert!(map_blob(&store, &blob).is_err(), "short");
+    std::fs::remove_file(&object).unwrap();
+    let e = map_blob(&store, &blob).err().expect("missing");
+    assert_eq!(e.kind(), io::ErrorKind::NotFound);
+}

@@ -54,6 +54,19 @@ fn drop_cutter_chain(w: &Wire) -> (Artifact<IntegrateStage>, Artifact<DropCutter
     (integrate, dropcutter)
 }
 
+/// An engine over `store` that records its events in `events`.
+fn engine<'a>(store: &Store, events: &'a Events) -> Engine<'a> {
+    Engine {
+        store: store.clone(),
+        project: "tiny".into(),
+        sink: events,
+        cancel: Arc::new(AtomicBool::new(false)),
+        dry_run: false,
+        remote: None,
+        inflight: InFlight::default(),
+    }
+}
+
 #[test]
 fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt() {
     let project = tiny();
@@ -61,15 +74,7 @@ fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt(
     let cache = tempfile::tempdir().unwrap();
     let store = Store::open(cache.path()).unwrap();
     let events = Events(Mutex::new(Vec::new()));
-    let engine = Engine {
-        store: store.clone(),
-        project: "tiny".into(),
-        sink: &events,
-        cancel: Arc::new(AtomicBool::new(false)),
-        dry_run: false,
-        remote: None,
-        inflight: InFlight::default(),
-    };
+    let engine = engine(&store, &events);
     let w = Wire {
         engine: &engine,
         cx: &cx,
@@ -127,15 +132,7 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
     let cache = tempfile::tempdir().unwrap();
     let store = Store::open(cache.path()).unwrap();
     let events = Events(Mutex::new(Vec::new()));
-    let engine = Engine {
-        store: store.clone(),
-        project: "tiny".into(),
-        sink: &events,
-        cancel: Arc::new(AtomicBool::new(false)),
-        dry_run: false,
-        remote: None,
-        inflight: InFlight::default(),
-    };
+    let engine = engine(&store, &events);
     let w = Wire {
         engine: &engine,
         cx: &cx,

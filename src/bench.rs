@@ -291,7 +291,7 @@ fn bench_dropcutter(project: &Project, d: &Design, quick: bool) -> Res<()> {
         let t = Instant::now();
         let tp = no_progress(|p| crate::machining::drop_cutter(&d.facets, &tool, &params, p))?;
         best = best.min(t.elapsed().as_secs_f64());
-        positions = tp.positions;
+        positions = tp.meta.positions;
     }
     println!(
         "\n[dropcutter] spiral, {} cone, step {:.4} mm, x and y passes: {} positions in {:.3} s = {:.2} M positions/s on {} threads (goal > 1 M/s on 2 cores; OpenCAMLib BatchDropCutter ≈ 4,300/s)",
@@ -315,9 +315,9 @@ fn bench_dropcutter(project: &Project, d: &Design, quick: bool) -> Res<()> {
     let secs = t.elapsed().as_secs_f64();
     println!(
         "[dropcutter] 300×{rows} facets of 0.254 mm under a 9.2 mm dome (a 300×300 tile's strip), same tool and steps: {} positions in {:.3} s = {:.2} M positions/s; a whole 300×300 tile at this rate: {:.0} s",
-        tp.positions,
+        tp.meta.positions,
         secs,
-        tp.positions as f64 / secs / 1e6,
+        tp.meta.positions as f64 / secs / 1e6,
         secs * 300.0 / rows as f64
     );
     Ok(())

@@ -190,12 +190,7 @@ fn the_oracle_and_the_drop_cutter_agree_at_raster_positions() {
             let k = pt[0] / 0.1;
             (k - k.round()).abs() < 1e-9
         };
-        for pt in tp
-            .passes
-            .iter()
-            .flat_map(|p| p.lines.iter().flatten())
-            .filter(on_raster)
-        {
+        for pt in tp.view().points().filter(on_raster) {
             let d = o.cl(pt[0], pt[1]);
             assert!(
                 (pt[2] - d).abs() < 1e-9,
@@ -232,7 +227,7 @@ fn no_move_passes_under_the_design_on_200_random_fields() {
         let gp = gcode_params();
         let tp = no_progress(|p| drop_cutter_reduced(&f, &t, &params, gp.tolerance_mm, p)).unwrap();
         // The reduced moves themselves.
-        for line in tp.passes.iter().flat_map(|p| &p.lines) {
+        for line in tp.view().passes().flat_map(|p| p.lines()) {
             for w in line.windows(2) {
                 let mv = common::oracle::Move {
                     from: w[0],
@@ -256,7 +251,7 @@ fn no_move_passes_under_the_design_on_200_random_fields() {
             continue;
         }
         let mut out = Vec::new();
-        write_gcode(&tp, &f, &t, &gp, &limits(), &mut out).unwrap();
+        write_gcode(&tp.view(), &f, &t, &gp, &limits(), &mut out).unwrap();
         let moves = parse_gcode(&String::from_utf8(out).unwrap());
         let mut cuts = 0;
         for mv in moves.iter().filter(|m| m.feed) {

@@ -163,9 +163,9 @@ mod tests {
             let dt = t.elapsed().as_secs_f64();
             println!(
                 "drop-cutter: {} positions in {:.3} s = {:.0} positions/s",
-                tp.positions,
+                tp.meta.positions,
                 dt,
-                tp.positions as f64 / dt
+                tp.meta.positions as f64 / dt
             );
         }
     }
@@ -186,18 +186,14 @@ mod timing {
         let tp =
             no_progress(|p| drop_cutter_reduced(&field, &tool, &paper_path_params(), 0.0005, p))
                 .unwrap();
-        let moves: usize = tp
-            .passes
-            .iter()
-            .map(|p| p.lines.iter().map(|l| l.len()).sum::<usize>())
-            .sum();
+        let moves = tp.view().point_count();
         println!(
             "drop-cutter reduced: {:.2} s, {moves} points kept",
             t.elapsed().as_secs_f64()
         );
         for step in [0.05, 0.0254] {
             let t = std::time::Instant::now();
-            let m = milled_surface(&tp, &tool, step).unwrap();
+            let m = milled_surface(&tp.view(), &tool, step).unwrap();
             let dt = t.elapsed().as_secs_f64();
             let d = surface_raster(&field, step, [1, 1]).unwrap();
             let above: f64 = m

@@ -295,9 +295,9 @@ mod tests {
             };
             let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
             let top = field.top_mm();
-            let lines = &tp.passes[0].lines;
-            assert_eq!(lines.len(), 15, "lines cover 0..=4 mm");
-            for (li, line) in lines.iter().enumerate() {
+            let pass = tp.view().passes().next().expect("an x pass");
+            assert_eq!(pass.info.n_lines, 15, "lines cover 0..=4 mm");
+            for (li, line) in pass.lines().enumerate() {
                 // Only every third line, to keep the debug run short.
                 if (li + case) % 3 != 0 {
                     continue;

@@ -18,11 +18,9 @@
 
 use super::cutter::{Cutter, Prof};
 use super::dropcutter::Dropper;
+use super::stream::{PassKind, ToolpathView};
 use super::toolpath::BELOW_MM;
-use super::{
-    check_safety, Axis, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError, PassKind,
-    Toolpath,
-};
+use super::{check_safety, Axis, Dialect, GcodeParams, GcodeUnits, MachineLimits, MachiningError};
 use crate::types::{FacetField, Tool, ToolShape};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -279,7 +277,9 @@ fn fmt_fixed_exact(v: f64, decimals: usize) -> String {
 }
 
 pub(super) struct Ctx<'a> {
-    pub(super) tp: &'a Toolpath,
+    pub(super) tp: &'a ToolpathView<'a>,
+    /// Reduce each line with this tolerance as it is written (a toolpath not reduced yet).
+    pub(super) reduce: Option<f64>,
     pub(super) gp: &'a GcodeParams,
     pub(super) dropper: &'a Dropper,
     pub(super) depth: f64,
@@ -292,24 +292,34 @@ pub(super) fn body(e: &mut Emitter, c: &Ctx) -> std::io::Result<PassFigures> {
     let gp = c.gp;
     let safe = gp.safe_z_mm;
     let mut figs = Vec::new();
-    for (k, pass) in c.tp.passes.iter().enumerate() {
+    for (k, pass) in c.tp.passes().enumerate() {
+        let info = pass.info;
         let (l0, t0) = (e.lines, e.time_s);
-        let what = match pass.kind {
+        let what = match info.kind {
             PassKind::Finish => "finish".to_string(),
             PassKind::Rough { level_mm } => format!("rough to Z{}", fmt_fixed(level_mm, 4)),
         };
-        let axis = match pass.axis {
+        let axis = match info.axis {
             Axis::X => "x",
             Axis::Y => "y",
         };
         e.comment(&format!("pass {}: {axis} lines, {what}", k + 1))?;
         let mut prev: Option<[f64; 3]> = None;
-        for line in &pass.lines {
+        let mut reduced: Vec<[f64; 3]>;
+        for line in pass.lines() {
+            // One line at a time, read in place (or reduced into one line's buffer).
+            let line: &[[f64; 3]] = match c.reduce {
+                Some(t) => {
+                    reduced = super::reduce_line(line, t);
+                    &reduced
+                }
+                None => line,
+            };
             let Some(&start) = line.first() else { continue };
             let link = prev.and_then(|p| {
                 let dist = (start[0] - p[0]).hypot(start[1] - p[1]);
-                if dist <= 2.0 * pass.step_across_mm + 1e-9 {
-                    link_height(c.dropper, c.depth, p, start, pass.step_along_mm)
+                if dist <= 2.0 * info.step_across_mm + 1e-9 {
+                    link_height(c.dropper, c.depth, p, start, info.step_along_mm)
                         .filter(|&z| z < safe)
                 } else {
                     None
@@ -458,7 +468,7 @@ pub(super) fn header_names(gp: &GcodeParams) -> (&'static str, &'static str) {
 }
 
 fn header_lines(
-    tp: &Toolpath,
+    tp: &ToolpathView,
     tool: &Tool,
     gp: &GcodeParams,
     limits: &MachineLimits,
@@ -475,8 +485,8 @@ fn header_lines(
         tool_text(tool),
         format!(
             "stock: {} x {} mm panel, thickness {} mm",
-            f4(tp.size_mm[0]),
-            f4(tp.size_mm[1]),
+            f4(tp.meta.size_mm[0]),
+            f4(tp.meta.size_mm[1]),
             f4(limits.stock_thickness_mm)
         ),
         "frame: XY origin at tile corner, Z0 = top of design, -Z into stock".to_string(),
@@ -486,14 +496,17 @@ fn header_lines(
             f4(stats.max_z_mm),
             f4(gp.safe_z_mm)
         ),
-        format!("steep facets left with material: {}", tp.steep_facets.len()),
+        format!(
+            "steep facets left with material: {}",
+            tp.meta.steep_facets.len()
+        ),
         format!(
             "moves: at most {} um under the drop-cutter surface, plus X/Y rounding",
             fmt_fixed(BELOW_MM * 1e3, 2)
         ),
     ];
     h.extend(blending_lines(&new_emitter(&mut Null, gp), gp, units));
-    for (k, pass) in tp.passes.iter().enumerate() {
+    for (k, pass) in tp.meta.passes.iter().enumerate() {
         let axis = match pass.axis {
             Axis::X => "x",
             Axis::Y => "y",
@@ -550,10 +563,11 @@ pub(super) fn new_emitter<'a>(out: &'a mut dyn Write, gp: &GcodeParams) -> Emitt
     }
 }
 
-/// Write the program for `toolpath` (reducing its lines with `gp.tolerance_mm` first when
-/// it is not reduced yet). [`check_safety`] runs before any byte is written.
+/// Write the program for `toolpath`, read a line at a time (reducing each with
+/// `gp.tolerance_mm` as it is written when the toolpath is not reduced yet).
+/// [`check_safety`] runs before any byte is written.
 pub fn write_gcode(
-    toolpath: &Toolpath,
+    toolpath: &ToolpathView,
     facets: &FacetField,
     tool: &Tool,
     gp: &GcodeParams,
@@ -561,16 +575,12 @@ pub fn write_gcode(
     out: &mut impl Write,
 ) -> Result<GcodeStats, MachiningError> {
     check_safety(toolpath, tool, gp, limits)?;
-    let reduced;
-    let tp = if toolpath.reduced_tolerance_mm.is_none() && gp.tolerance_mm > 0.0 {
-        reduced = super::reduce_toolpath(toolpath, gp.tolerance_mm)?;
-        &reduced
-    } else {
-        toolpath
-    };
+    let tp = toolpath;
     let dropper = Dropper::new(facets, tool)?;
     let ctx = Ctx {
         tp,
+        reduce: (tp.meta.reduced_tolerance_mm.is_none() && gp.tolerance_mm > 0.0)
+            .then_some(gp.tolerance_mm),
         gp,
         dropper: &dropper,
         depth: facets.top_mm() - facets.bottom_mm(),

@@ -4,7 +4,7 @@ use crate::machining::bench::{
     bench_field, paper_gcode_params, paper_machine, paper_path_params, paper_tool,
 };
 use crate::machining::testutil::random_field;
-use crate::machining::{drop_cutter, Direction, Header, PathParams};
+use crate::machining::{drop_cutter, Direction, Header, PathParams, Toolpath};
 use crate::types::no_progress;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -146,7 +146,8 @@ fn programs_are_well_formed_for_every_dialect() {
                 let mut gp = params(dialect, units);
                 gp.exact_stop = exact_stop;
                 let mut out = Vec::new();
-                let stats = write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
+                let stats =
+                    write_gcode(&tp.view(), &field, &tool, &gp, &limits(), &mut out).unwrap();
                 let text = String::from_utf8(out).unwrap();
                 check_program(&text, &gp, limits().floor_mm, &stats);
                 assert_eq!(stats.lines_per_pass.len(), 2);
@@ -196,7 +197,7 @@ fn replayed_moves_never_gouge() {
         let (field, tool, tp) = setup(direction);
         let gp = params(Dialect::Linuxcnc, GcodeUnits::Mm);
         let mut out = Vec::new();
-        write_gcode(&tp, &field, &tool, &gp, &limits(), &mut out).unwrap();
+        write_gcode(&tp.view(), &field, &tool, &gp, &limits(), &mut out).unwrap();
         let text = String::from_utf8(out).unwrap();
         let d = Dropper::new(&field, &tool).unwrap();
         let drop = |x: f64, y: f64| d.drop_at(x, y) - d.top;
@@ -238,7 +239,7 @@ fn replayed_moves_never_gouge() {
                     );
                     assert!(new[2] >= pos[2].min(gp.safe_z_mm), "rapid down: {l}");
                 } else {
-                    let p = &tp.passes[pass.unwrap()];
+                    let p = &tp.meta.passes[pass.unwrap()];
                     let (along, across) = match p.axis {
                         Axis::X => (0, 1),
                         Axis::Y => (1, 0),
@@ -291,7 +292,7 @@ fn safety_errors_name_the_limit_and_write_nothing() {
     let expect =
         |gp: &GcodeParams, lim: &MachineLimits, tool: &Tool, tp: &Toolpath, limit: &str| {
             let mut out = Vec::new();
-            match write_gcode(tp, &field, tool, gp, lim, &mut out) {
+            match write_gcode(&tp.view(), &field, tool, gp, lim, &mut out) {
                 Err(MachiningError::Safety { limit: l, message }) => {
                     assert_eq!(l, limit, "{message}");
                     assert!(message.chars().any(|c| c.is_ascii_digit()), "{message}");
@@ -335,7 +336,7 @@ fn safety_errors_name_the_limit_and_write_nothing() {
     .unwrap();
     expect(&ok, &limits(), &flat, &tpf, "stepover");
     let mut out = Vec::new();
-    assert!(write_gcode(&tp, &field, &tool, &ok, &limits(), &mut out).is_ok());
+    assert!(write_gcode(&tp.view(), &field, &tool, &ok, &limits(), &mut out).is_ok());
 }
 
 #[test]
@@ -386,7 +387,7 @@ fn paper_estimate() {
         gp.tolerance_mm = tol;
         let t = std::time::Instant::now();
         let mut out = Vec::new();
-        let st = write_gcode(&tp, &field, &tool, &gp, &paper_machine(), &mut out).unwrap();
+        let st = write_gcode(&tp.view(), &field, &tool, &gp, &paper_machine(), &mut out).unwrap();
         println!(
             "tol {tol} mm: drop-cutter {t_dc:.2} s, write {:.2} s, {} bytes; lines/pass {:?}, total {}; minutes/pass {:?}, total {:.1} min = {:.2} h; feed path {:.0} mm; pure-feed time {:.2} h",
             t.elapsed().as_secs_f64(),

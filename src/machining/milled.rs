@@ -8,28 +8,63 @@
 //! (i·dx, j·dy) for i < nx, j < ny, with nx·dx = size_x (x = size_x is x = 0 again, as the
 //! tracer's `SimSurface::Raster` reads it). The panel is periodic (the drop-cutter treats the
 //! tile so), so the envelope near an edge also takes the cuts of the positions across the
-//! opposite edge. Heights are in the **design's z** (G-code z + `Toolpath::top_mm`), so they
+//! opposite edge. Heights are in the **design's z** (G-code z + `ToolpathMeta::top_mm`), so they
 //! compare directly with [`super::surface_raster`]. Uncut stock stays at the stock top (the
 //! design's top, G-code Z = 0).
 
 use super::cutter::Cutter;
-use super::{grid_spacing, invalid, Axis, MachiningError, Pass, Toolpath};
+use super::stream::{PassView, ToolpathView};
+use super::{grid_spacing, invalid, Axis, MachiningError};
 use crate::types::{HeightRaster, Tool};
 use rayon::prelude::*;
 
 /// Width of the along-line buckets whose lowest z lets a far line be skipped.
 const BUCKET_MM: f64 = 0.1;
 
-/// One scan line as the machine moves along it: vertices (along coordinate, tip z) in
+/// One scan line as the machine moves along it: its points, borrowed from the toolpath's
+/// stream (never copied: issue 14), read as vertices (along coordinate, tip z) in
 /// increasing along order, and the lowest z of the moves over each bucket of along
 /// coordinate [k·BUCKET_MM, (k+1)·BUCKET_MM].
-struct SweptLine {
+struct SweptLine<'a> {
     across: f64,
-    pts: Vec<(f64, f64)>,
+    line: &'a [[f64; 3]],
+    /// The line is cut towards decreasing along: read it backwards.
+    reversed: bool,
+    /// Index of the along coordinate in a point (0 for x lines, 1 for y lines).
+    k_along: usize,
     buckets: Vec<f64>,
 }
 
-impl SweptLine {
+impl SweptLine<'_> {
+    fn len(&self) -> usize {
+        self.line.len()
+    }
+
+    /// Vertex `k` in increasing along order: (along, z).
+    #[inline]
+    fn pt(&self, k: usize) -> (f64, f64) {
+        let p = if self.reversed {
+            &self.line[self.line.len() - 1 - k]
+        } else {
+            &self.line[k]
+        };
+        (p[self.k_along], p[2])
+    }
+
+    /// How many vertices lie before along coordinate `t` (they are sorted).
+    fn before(&self, t: f64) -> usize {
+        let (mut lo, mut hi) = (0, self.len());
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if self.pt(mid).0 < t {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
     /// Lowest z of the moves over along coordinates [lo, hi].
     fn low_over(&self, lo: f64, hi: f64) -> f64 {
         let n = self.buckets.len() as isize;
@@ -43,34 +78,41 @@ impl SweptLine {
 }
 
 /// A pass's lines, sorted by their across coordinate.
-struct SweptPass {
+struct SweptPass<'a> {
     axis: Axis,
-    lines: Vec<SweptLine>,
+    lines: Vec<SweptLine<'a>>,
     zmin: f64,
 }
 
-fn swept_pass(pass: &Pass) -> Option<SweptPass> {
-    let (k_along, k_across) = match pass.axis {
+fn swept_pass<'a>(pass: &PassView<'a>) -> Option<SweptPass<'a>> {
+    let (k_along, k_across) = match pass.info.axis {
         Axis::X => (0, 1),
         Axis::Y => (1, 0),
     };
     let mut lines: Vec<SweptLine> = pass
-        .lines
-        .iter()
+        .lines()
         .filter(|l| !l.is_empty())
         .map(|l| {
-            let mut pts: Vec<(f64, f64)> = l.iter().map(|p| (p[k_along], p[2])).collect();
-            if pts.len() > 1 && pts[0].0 > pts[pts.len() - 1].0 {
-                pts.reverse();
-            }
-            let end = pts.last().map_or(0.0, |p| p.0).max(0.0);
+            let reversed = l.len() > 1 && l[0][k_along] > l[l.len() - 1][k_along];
+            let mut sl = SweptLine {
+                across: l[0][k_across],
+                line: l,
+                reversed,
+                k_along,
+                buckets: Vec::new(),
+            };
+            let end = sl.pt(sl.len() - 1).0.max(0.0);
             let mut buckets = vec![f64::INFINITY; (end / BUCKET_MM) as usize + 1];
             let bucket = |t: f64| ((t.max(0.0) / BUCKET_MM) as usize).min(buckets.len() - 1);
-            let spans: Vec<(usize, usize, f64)> = if pts.len() == 1 {
-                vec![(bucket(pts[0].0), bucket(pts[0].0), pts[0].1)]
+            let spans: Vec<(usize, usize, f64)> = if sl.len() == 1 {
+                let p = sl.pt(0);
+                vec![(bucket(p.0), bucket(p.0), p.1)]
             } else {
-                pts.windows(2)
-                    .map(|w| (bucket(w[0].0), bucket(w[1].0), w[0].1.min(w[1].1)))
+                (0..sl.len() - 1)
+                    .map(|k| {
+                        let (a, b) = (sl.pt(k), sl.pt(k + 1));
+                        (bucket(a.0), bucket(b.0), a.1.min(b.1))
+                    })
                     .collect()
             };
             for (b0, b1, z) in spans {
@@ -78,11 +120,8 @@ fn swept_pass(pass: &Pass) -> Option<SweptPass> {
                     *b = b.min(z);
                 }
             }
-            SweptLine {
-                across: l[0][k_across],
-                pts,
-                buckets,
-            }
+            sl.buckets = buckets;
+            sl
         })
         .collect();
     if lines.is_empty() {
@@ -95,7 +134,7 @@ fn swept_pass(pass: &Pass) -> Option<SweptPass> {
         .cloned()
         .fold(f64::INFINITY, f64::min);
     Some(SweptPass {
-        axis: pass.axis,
+        axis: pass.info.axis,
         lines,
         zmin,
     })
@@ -129,7 +168,7 @@ fn segment_low(c: &Cutter, e: f64, ta: f64, a: (f64, f64), b: (f64, f64)) -> f64
 /// frame). Lines are visited nearest first; a line or a move whose lowest z, raised by the
 /// profile at its nearest distance, cannot beat `best` is skipped, and no candidate
 /// farther than radius_for_depth(best − lowest z of the pass) can win.
-fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
+fn envelope_at(g: &SweptPass<'_>, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
     let (ta, tc) = match g.axis {
         Axis::X => (x, y),
         Axis::Y => (y, x),
@@ -170,15 +209,15 @@ fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 
         if line.low_over(ta - w, ta + w) + c.f(e) >= best {
             continue;
         }
-        let pts = &line.pts;
-        if pts.len() == 1 {
-            best = best.min(segment_low(c, e, ta, pts[0], pts[0]));
+        if line.len() == 1 {
+            let p = line.pt(0);
+            best = best.min(segment_low(c, e, ta, p, p));
             continue;
         }
         // Moves overlapping [ta − w, ta + w].
-        let first = pts.partition_point(|p| p.0 < ta - w).saturating_sub(1);
-        for k in first..pts.len() - 1 {
-            let (a, b) = (pts[k], pts[k + 1]);
+        let first = line.before(ta - w).saturating_sub(1);
+        for k in first..line.len() - 1 {
+            let (a, b) = (line.pt(k), line.pt(k + 1));
             if a.0 > ta + w {
                 break;
             }
@@ -196,7 +235,7 @@ fn envelope_at(g: &SweptPass, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 
 /// edge x = size is not repeated), heights in the design's z, whole in memory: the bands of
 /// [`MilledPlan`] in one array (tests and benches; the `milled` stage streams the bands).
 pub fn milled_surface(
-    toolpath: &Toolpath,
+    toolpath: &ToolpathView,
     tool: &Tool,
     step_mm: f64,
 ) -> Result<HeightRaster, MachiningError> {
@@ -215,13 +254,13 @@ pub fn milled_surface(
 /// The as-milled raster's grid and the swept passes it is computed from, so that rows
 /// can be computed a band at a time (issue 14: at 300×300 the raster is 9 M samples per
 /// period; a band is what the caller streams out before computing the next).
-pub struct MilledPlan {
+pub struct MilledPlan<'a> {
     pub nx: usize,
     pub ny: usize,
     pub dx_mm: f64,
     pub dy_mm: f64,
     cutter: Cutter,
-    grids: Vec<SweptPass>,
+    grids: Vec<SweptPass<'a>>,
     top: f64,
     size: [f64; 2],
     /// Widest radius a position can still cut from the stock top: periodic copies of the
@@ -229,13 +268,19 @@ pub struct MilledPlan {
     reach: f64,
 }
 
-impl MilledPlan {
-    pub fn new(toolpath: &Toolpath, tool: &Tool, step_mm: f64) -> Result<Self, MachiningError> {
+impl<'a> MilledPlan<'a> {
+    /// Plan the raster over `toolpath`'s lines, which it borrows (the pipeline's are a
+    /// memory map of the drop-cutter's stream).
+    pub fn new(
+        toolpath: &ToolpathView<'a>,
+        tool: &Tool,
+        step_mm: f64,
+    ) -> Result<Self, MachiningError> {
         if !(step_mm.is_finite() && step_mm > 0.0) {
             return Err(invalid("raster step", format!("{step_mm} mm must be > 0")));
         }
         let cutter = Cutter::from_tool(tool)?;
-        let [sx, sy] = toolpath.size_mm;
+        let [sx, sy] = toolpath.meta.size_mm;
         if !(sx > 0.0 && sy > 0.0) {
             return Err(invalid("toolpath", "empty panel"));
         }
@@ -247,7 +292,7 @@ impl MilledPlan {
                 format!("{nx}×{ny} points is too many"),
             ));
         }
-        let grids: Vec<SweptPass> = toolpath.passes.iter().filter_map(swept_pass).collect();
+        let grids: Vec<SweptPass> = toolpath.passes().filter_map(|p| swept_pass(&p)).collect();
         let reach = grids
             .iter()
             .map(|g| cutter.radius_for_depth(-g.zmin.min(0.0)))
@@ -259,7 +304,7 @@ impl MilledPlan {
             dy_mm,
             cutter,
             grids,
-            top: toolpath.top_mm,
+            top: toolpath.meta.top_mm,
             size: [sx, sy],
             reach,
         })
@@ -330,14 +375,14 @@ mod tests {
     /// Brute force: min over every move of every pass, and of its periodic copies, of the
     /// tool surface over (x, y), each move minimised by ternary search (the tool surface
     /// over a point is convex along a straight move) instead of the closed form.
-    fn brute(tp: &Toolpath, tool: &Tool, x: f64, y: f64) -> f64 {
+    fn brute(tp: &ToolpathView, tool: &Tool, x: f64, y: f64) -> f64 {
         let reach = match tool.shape {
             ToolShape::Cone { .. } => tool.max_radius_mm,
             ToolShape::Ball { diameter_mm } | ToolShape::Flat { diameter_mm } => {
                 tool.max_radius_mm.min(diameter_mm / 2.0)
             }
         };
-        let [sx, sy] = tp.size_mm;
+        let [sx, sy] = tp.meta.size_mm;
         let at = |a: &[f64; 3], b: &[f64; 3], u: f64, x: f64, y: f64| {
             let p: Vec<f64> = (0..3).map(|i| a[i] + u * (b[i] - a[i])).collect();
             let r = (p[0] - x).hypot(p[1] - y);
@@ -356,7 +401,7 @@ mod tests {
             if x < -reach || x > sx + reach || y < -reach || y > sy + reach {
                 continue;
             }
-            for line in tp.passes.iter().flat_map(|p| p.lines.iter()) {
+            for line in tp.passes().flat_map(|p| p.lines().collect::<Vec<_>>()) {
                 for w in line.windows(2) {
                     let (mut lo, mut hi) = (0.0, 1.0);
                     for _ in 0..100 {
@@ -373,7 +418,7 @@ mod tests {
                 }
             }
         }
-        best + tp.top_mm
+        best + tp.meta.top_mm
     }
 
     #[test]
@@ -388,12 +433,12 @@ mod tests {
                 ..PathParams::default()
             };
             let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-            let red = reduce_toolpath(&tp, 2e-3).unwrap();
-            let m = milled_surface(&red, &tool, 0.13).unwrap();
+            let red = reduce_toolpath(&tp.view(), 2e-3).unwrap();
+            let m = milled_surface(&red.view(), &tool, 0.13).unwrap();
             for j in (case % 3..m.ny).step_by(3) {
                 for i in (case % 2..m.nx).step_by(3) {
                     let (x, y) = (i as f64 * m.dx_mm, j as f64 * m.dy_mm);
-                    let b = brute(&red, &tool, x, y);
+                    let b = brute(&red.view(), &tool, x, y);
                     let v = m.z_mm[j * m.nx + i] as f64;
                     assert!(
                         (v - b).abs() < 1e-5,
@@ -435,9 +480,9 @@ mod tests {
             ..PathParams::default()
         };
         let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-        let red = reduce_toolpath(&tp, 2e-3).unwrap();
-        let whole = milled_surface(&red, &tool, 0.13).unwrap();
-        let plan = MilledPlan::new(&red, &tool, 0.13).unwrap();
+        let red = reduce_toolpath(&tp.view(), 2e-3).unwrap();
+        let whole = milled_surface(&red.view(), &tool, 0.13).unwrap();
+        let plan = MilledPlan::new(&red.view(), &tool, 0.13).unwrap();
         assert_eq!((plan.nx, plan.ny), (whole.nx, whole.ny));
         assert_eq!(
             plan.ny, 11,
@@ -460,7 +505,7 @@ mod tests {
             assert_eq!(row[..], whole.z_mm[j * plan.nx..(j + 1) * plan.nx]);
             for (i, &v) in row.iter().enumerate() {
                 let (x, y) = (i as f64 * plan.dx_mm, j as f64 * plan.dy_mm);
-                let b = brute(&red, &tool, x, y);
+                let b = brute(&red.view(), &tool, x, y);
                 assert!((v as f64 - b).abs() < 1e-5, "({x}, {y}): {v} vs {b}");
             }
         }
@@ -478,13 +523,13 @@ mod tests {
         };
         let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
         // The raster step is the panel's height: one row of samples.
-        let plan = MilledPlan::new(&tp, &tool, 1.0).unwrap();
+        let plan = MilledPlan::new(&tp.view(), &tool, 1.0).unwrap();
         assert_eq!((plan.nx, plan.ny), (3, 1));
         for rows in [1, 5] {
             let (z, sizes) = banded(&plan, rows);
             assert_eq!(sizes, vec![1]);
             for (i, &v) in z.iter().enumerate() {
-                let b = brute(&tp, &tool, i as f64 * plan.dx_mm, 0.0);
+                let b = brute(&tp.view(), &tool, i as f64 * plan.dx_mm, 0.0);
                 assert!((v as f64 - b).abs() < 1e-5, "sample {i}: {v} vs {b}");
             }
         }
@@ -496,7 +541,7 @@ mod tests {
         let field = random_field(&mut rng, 2, 2, 1.0, 0.4);
         let tool = random_tool(&mut rng, 2);
         let tp = no_progress(|p| drop_cutter(&field, &tool, &PathParams::default(), p)).unwrap();
-        let plan = MilledPlan::new(&tp, &tool, 0.2).unwrap();
+        let plan = MilledPlan::new(&tp.view(), &tool, 0.2).unwrap();
         let mut calls = 0;
         let r = plan.bands(2, |_| {
             calls += 1;
@@ -522,9 +567,9 @@ mod tests {
             ..PathParams::default()
         };
         let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-        let red = reduce_toolpath(&tp, 1e-4).unwrap();
-        let a = milled_surface(&tp, &tool, 0.07).unwrap();
-        let b = milled_surface(&red, &tool, 0.07).unwrap();
+        let red = reduce_toolpath(&tp.view(), 1e-4).unwrap();
+        let a = milled_surface(&tp.view(), &tool, 0.07).unwrap();
+        let b = milled_surface(&red.view(), &tool, 0.07).unwrap();
         let d = a
             .z_mm
             .iter()
@@ -562,7 +607,7 @@ mod tests {
             ..PathParams::default()
         };
         let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-        let m = milled_surface(&tp, &tool, 0.01).unwrap();
+        let m = milled_surface(&tp.view(), &tool, 0.01).unwrap();
         let j = m.ny / 2;
         let bottom = 0.5 * tip / 2.0; // tip touches both flanks at ±tip/2
         let flat: Vec<f64> = (0..m.nx)

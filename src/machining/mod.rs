@@ -6,7 +6,9 @@
 //!   pass under it;
 //! - [`cutter`]: the tool's radial profile and the closed forms the drop and the sweep need;
 //! - [`dropcutter`]: exact drop-cutter of cone / ball / flat tools against the planar facets;
-//! - [`raster`]: the raster passes: every scan line dropped and handed to the reduction;
+//! - [`raster`]: the raster passes: every scan line dropped and handed to the reduction,
+//!   written a band of lines at a time;
+//! - [`stream`]: the toolpath's lines as a versioned little-endian stream, read in place;
 //! - [`toolpath`]: collinear point reduction of scan lines;
 //! - [`gcode`]: streaming G-code writer (LinuxCNC, GRBL, Mach3) and time estimates;
 //! - [`safety`]: machine-limit checks run before any G-code byte is written;
@@ -30,6 +32,7 @@ pub mod milled;
 pub mod panel;
 pub mod raster;
 pub mod safety;
+pub mod stream;
 pub mod surface;
 #[cfg(test)]
 pub(crate) mod testutil;
@@ -40,8 +43,9 @@ use serde::{Deserialize, Serialize};
 pub use export::{heightmap_png16, stl};
 pub use gcode::{write_gcode, GcodeStats};
 pub use milled::milled_surface;
-pub use raster::{drop_cutter, drop_cutter_reduced, reduce_toolpath, Pass, PassKind, Toolpath};
+pub use raster::{drop_cutter, drop_cutter_reduced, reduce_toolpath, DropPlan};
 pub use safety::check_safety;
+pub use stream::{PassInfo, PassKind, Toolpath, ToolpathMeta, ToolpathView};
 pub use surface::surface_raster;
 pub use toolpath::reduce_line;
 

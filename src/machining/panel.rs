@@ -24,13 +24,14 @@ use super::gcode::{
     Ctx, Emitter, Null,
 };
 use super::{check_safety, Dialect, GcodeParams, MachineLimits, MachiningError};
-use super::{safety::cutting_width_mm, Toolpath};
+use super::{safety::cutting_width_mm, ToolpathView};
 use crate::types::{FacetField, Tool};
 
-/// A distinct tile of the panel: its toolpath (tile frame) and the facets it was dropped on.
+/// A distinct tile of the panel: its toolpath (tile frame, read in place) and the facets it
+/// was dropped on.
 pub struct PanelPiece<'a> {
     pub name: &'a str,
-    pub toolpath: &'a Toolpath,
+    pub toolpath: ToolpathView<'a>,
     pub facets: &'a FacetField,
 }
 
@@ -81,14 +82,14 @@ pub fn write_panel_gcode(
     let mut droppers = Vec::with_capacity(pieces.len());
     let mut deepest = 0.0f64;
     for piece in pieces {
-        check_safety(piece.toolpath, tool, gp, limits).map_err(|e| match e {
+        check_safety(&piece.toolpath, tool, gp, limits).map_err(|e| match e {
             MachiningError::Safety { limit, message } => MachiningError::Safety {
                 limit,
                 message: format!("tile `{}`: {message}", piece.name),
             },
             other => other,
         })?;
-        if piece.toolpath.reduced_tolerance_mm.is_none() && gp.tolerance_mm > 0.0 {
+        if piece.toolpath.meta.reduced_tolerance_mm.is_none() && gp.tolerance_mm > 0.0 {
             return Err(MachiningError::Invalid {
                 what: "panel toolpath".into(),
                 detail: format!("tile `{}` is not reduced", piece.name),
@@ -105,7 +106,7 @@ pub fn write_panel_gcode(
                 detail: format!("piece {} of {}", pl.piece, pieces.len()),
             });
         };
-        let size = piece.toolpath.size_mm;
+        let size = piece.toolpath.meta.size_mm;
         for (k, axis) in ["x", "y"].iter().enumerate() {
             let (lo, hi) = (pl.at_mm[k], pl.at_mm[k] + size[k]);
             if !(lo.is_finite() && lo >= 0.0 && hi <= env[k] + 1e-9) {
@@ -135,7 +136,8 @@ pub fn write_panel_gcode(
         .iter()
         .zip(&droppers)
         .map(|(p, d)| Ctx {
-            tp: p.toolpath,
+            tp: &p.toolpath,
+            reduce: None,
             gp,
             dropper: d,
             depth: p.facets.top_mm() - p.facets.bottom_mm(),

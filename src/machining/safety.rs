@@ -2,7 +2,8 @@
 //! breaks a machine or tool limit is refused with an error that names the limit and the
 //! values, never written and left for the operator to discover.
 
-use super::{GcodeParams, MachineLimits, MachiningError, PassKind, Toolpath};
+use super::stream::{PassKind, ToolpathView};
+use super::{GcodeParams, MachineLimits, MachiningError};
 use crate::types::{Tool, ToolShape};
 
 fn fail(limit: &str, message: String) -> MachiningError {
@@ -48,7 +49,7 @@ pub fn cutting_width_mm(tool: &Tool, depth_mm: f64) -> f64 {
 ///   than the tip is legal but leaves scallops of height (stepover − tip)/2·cot(half angle)
 ///   on flat regions, which the as-milled surface shows.
 pub fn check_safety(
-    toolpath: &Toolpath,
+    toolpath: &ToolpathView,
     tool: &Tool,
     gp: &GcodeParams,
     limits: &MachineLimits,
@@ -97,7 +98,7 @@ pub fn check_safety(
             format!("machine envelope {env:?} mm must be positive"),
         ));
     }
-    let size = toolpath.size_mm;
+    let size = toolpath.meta.size_mm;
     for (axis, i) in [("x", 0), ("y", 1)] {
         if size[i] > env[i] {
             return Err(fail(
@@ -110,11 +111,8 @@ pub fn check_safety(
         }
     }
     let mut min_z = f64::INFINITY;
-    for pt in toolpath
-        .passes
-        .iter()
-        .flat_map(|p| p.lines.iter().flatten())
-    {
+    // One pass over the lines, read in place.
+    for pt in toolpath.points() {
         if pt.iter().any(|v| !v.is_finite()) {
             return Err(fail("toolpath", format!("non-finite point {pt:?}")));
         }
@@ -182,13 +180,13 @@ pub fn check_safety(
         ));
     }
     let mut prev_level = 0.0;
-    for (k, pass) in toolpath.passes.iter().enumerate() {
+    for (k, pass) in toolpath.passes().enumerate() {
         let pass_min = pass
-            .lines
-            .iter()
+            .lines()
             .flatten()
             .map(|p| p[2])
             .fold(f64::INFINITY, f64::min);
+        let pass = pass.info;
         let d = match pass.kind {
             // A roughing level removes the slab between it and the level above: its
             // stepover must suit that slab's depth. (Where the design rises into the slab the

@@ -77,6 +77,73 @@ pub struct ReportOut {
     pub warnings: Vec<String>,
 }
 
+/// The drop-cutter's toolpath: the metadata, and the lines as a blob in the layout of
+/// [`machining::stream`] (versioned, little-endian), written a band of lines at a time.
+/// Readers map it ([`MappedToolpath`]), so no stage holds the toolpath whole (issue 14).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ToolpathOut {
+    pub meta: machining::ToolpathMeta,
+    pub lines: Blob,
+}
+
+/// The lines of a [`ToolpathOut`] read in place: the mapped blob viewed as words, or a
+/// decoded copy where the bytes cannot be viewed so (not mapped and misaligned, or a
+/// big-endian machine), indexed once.
+pub struct MappedToolpath {
+    out: std::sync::Arc<ToolpathOut>,
+    bytes: BlobBytes,
+    decoded: Option<Vec<u64>>,
+    index: machining::stream::LineIndex,
+}
+
+impl MappedToolpath {
+    /// Index the blob's lines; an error when they are not the stream `out.meta` describes.
+    pub fn new(out: std::sync::Arc<ToolpathOut>, bytes: BlobBytes) -> Result<Self, String> {
+        let words = machining::stream::stream_words(bytes.bytes())
+            .ok_or_else(|| "the toolpath blob is not whole words".to_string())?;
+        let decoded = match words {
+            std::borrow::Cow::Borrowed(_) => None,
+            std::borrow::Cow::Owned(v) => Some(v),
+        };
+        let index = {
+            let words = match &decoded {
+                Some(v) => &v[..],
+                None => bytemuck::cast_slice(bytes.bytes()),
+            };
+            machining::stream::LineIndex::new(&out.meta, words).map_err(|e| e.to_string())?
+        };
+        Ok(MappedToolpath {
+            out,
+            bytes,
+            decoded,
+            index,
+        })
+    }
+
+    /// The toolpath as the core reads it.
+    pub fn view(&self) -> machining::ToolpathView<'_> {
+        let words: &[u64] = match &self.decoded {
+            Some(v) => v,
+            None => bytemuck::cast_slice(self.bytes.bytes()),
+        };
+        machining::ToolpathView::new(&self.out.meta, words, &self.index)
+    }
+
+    /// Whether the lines are read through a memory map (not a copy).
+    pub fn is_mapped(&self) -> bool {
+        self.bytes.is_mapped() && self.decoded.is_none()
+    }
+}
+
+/// Read a `dropcutter` artifact's toolpath in place.
+pub fn mapped_toolpath<S: Stage<Output = ToolpathOut>>(
+    a: &Artifact<S>,
+) -> Result<MappedToolpath, StageError> {
+    let out = a.value()?;
+    let bytes = a.blob(&out.lines)?;
+    MappedToolpath::new(out, bytes).map_err(StageError::Failed)
+}
+
 /// The as-milled raster (one period, DESIGN.md "surface, toolpath"): its grid, and its
 /// samples as a blob of little-endian f32, row-major (`z[j·nx + i]` at (i·dx, j·dy)), the
 /// bytes of `export-sim`'s `milled.f32`. The stage writes it a band of rows at a time and

@@ -85,6 +85,18 @@ fn milled_heights(
     })
 }
 
+/// [`artifacts::mapped_toolpath`], failing as [`value`] does.
+fn mapped_toolpath(
+    tile: &str,
+    a: &Artifact<DropCutterStage>,
+) -> Result<artifacts::MappedToolpath, TileFailure> {
+    artifacts::mapped_toolpath(a).map_err(|error| TileFailure {
+        tile: tile.to_string(),
+        stage: DropCutterStage::NAME.to_string(),
+        error,
+    })
+}
+
 /// Evaluates stages of one tile: parameters from the tile's context, inputs as given.
 struct Wire<'a> {
     engine: &'a Engine<'a>,
@@ -372,7 +384,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         .is_some_and(|p| p.placements.iter().any(|pl| pl.name == *t));
     let panel_piece = if placed {
         Some(panel::PanelPieceData {
-            toolpath: value(t, &dropcutter)?,
+            toolpath: Arc::new(mapped_toolpath(t, &dropcutter)?),
             integrated: value(t, &integrate)?,
             minutes: value(t, &toolpath)?.stats.minutes_total,
             design: dropcutter.digest,

@@ -8,11 +8,10 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::sync::Arc;
 
-use super::artifacts::Integrated;
+use super::artifacts::{Integrated, MappedToolpath};
 use super::context::{FromTile, TileContext};
 use super::stages::ToolpathParams;
 use crate::machining::panel::{write_panel_gcode, PanelPiece, PanelPlacement, PanelStats};
-use crate::machining::Toolpath;
 use crate::preview::glb::{panel_glb, Finish, PanelTile};
 use crate::project::Project;
 use crate::report::panel::{PanelPage, PanelRow};
@@ -20,8 +19,8 @@ use crate::report::panel::{PanelPage, PanelRow};
 /// What the panel takes from one built tile.
 #[derive(Clone)]
 pub struct PanelPieceData {
-    /// The drop-cutter's reduced toolpath, in the tile's frame.
-    pub toolpath: Arc<Toolpath>,
+    /// The drop-cutter's reduced toolpath, in the tile's frame, read in place from its blob.
+    pub toolpath: Arc<MappedToolpath>,
     pub integrated: Arc<Integrated>,
     /// The tile program's estimated minutes.
     pub minutes: f64,
@@ -78,7 +77,7 @@ pub fn panel_products(
         .iter()
         .map(|(name, d)| PanelPiece {
             name,
-            toolpath: &d.toolpath,
+            toolpath: d.toolpath.view(),
             facets: &d.integrated.facets,
         })
         .collect();

@@ -1,6 +1,7 @@
 //! The tile's large files reach the output folder through blobs: the G-code streamed into
-//! the store is the program `write_gcode` writes into memory, and a damaged program in the
-//! cache is rebuilt, never handed on.
+//! the store is the program `write_gcode` writes into memory, the drop-cutter's streamed
+//! lines are the toolpath computed in memory, and a damaged blob in the cache is rebuilt,
+//! never handed on.
 
 use super::*;
 use crate::engine::blob::copy_blob;
@@ -91,7 +92,7 @@ fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt(
     let p = ToolpathParams::from_tile(&cx);
     let mut in_memory = Vec::new();
     let stats = crate::machining::write_gcode(
-        &dropcutter.value().unwrap(),
+        &artifacts::mapped_toolpath(&dropcutter).unwrap().view(),
         &integrate.value().unwrap().facets,
         &p.tool.to_tool(p.units.mm()),
         &p.gcode_params(),
@@ -153,7 +154,7 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
     };
     let mm = p.units.mm();
     let whole = crate::machining::milled_surface(
-        &dropcutter.value().unwrap(),
+        &artifacts::mapped_toolpath(&dropcutter).unwrap().view(),
         &p.tool.to_tool(mm),
         step * mm,
     )
@@ -204,4 +205,85 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
         artifacts::milled_heights(&third).unwrap().view(),
         whole.view()
     );
+}
+
+#[test]
+fn the_toolpath_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
+    let project = tiny();
+    let cx = TileContext::new(&project, &project.tiles[0]).unwrap();
+    let cache = tempfile::tempdir().unwrap();
+    let store = Store::open(cache.path()).unwrap();
+    let events = Events(Mutex::new(Vec::new()));
+    let engine = engine(&store, &events);
+    let w = Wire {
+        engine: &engine,
+        cx: &cx,
+        label: "t",
+    };
+    let (integrate, dropcutter) = drop_cutter_chain(&w);
+
+    // The toolpath the core computes whole in memory, with the stage's parameters.
+    let p = <DropCutterStage as Stage>::Params::from_tile(&cx);
+    let mm = p.units.mm();
+    let whole = crate::types::no_progress(|pr| {
+        crate::machining::drop_cutter_reduced(
+            &integrate.value().unwrap().facets,
+            &p.tool.to_tool(mm),
+            &p.path_params(),
+            *p.tolerance * mm,
+            pr,
+        )
+    })
+    .unwrap();
+    assert!(whole.view().point_count() > 1000, "a real toolpath");
+    let out = dropcutter.value().unwrap();
+    assert_eq!(out.meta, whole.meta);
+    assert_eq!(read(&store, &out.lines), whole.bytes());
+    let mapped = artifacts::mapped_toolpath(&dropcutter).unwrap();
+    assert!(cfg!(not(unix)) || mapped.is_mapped(), "read through a map");
+    let lines = |v: crate::machining::ToolpathView| -> Vec<Vec<[f64; 3]>> {
+        v.passes()
+            .flat_map(|p| p.lines())
+            .map(<[_]>::to_vec)
+            .collect()
+    };
+    assert_eq!(lines(mapped.view()), lines(whole.view()));
+    drop(mapped);
+
+    // Damage the lines in the cache: reading them fails, the next evaluation rebuilds them.
+    let hex = out.lines.digest().to_hex();
+    let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
+    let mut bytes = std::fs::read(&object).unwrap();
+    let at = bytes.len() / 2 + 3;
+    bytes[at] ^= 0x10;
+    std::fs::write(&object, &bytes).unwrap();
+    let err = artifacts::mapped_toolpath(&dropcutter)
+        .err()
+        .expect("a damaged toolpath is no view");
+    assert!(err.to_string().contains("damaged"), "{err}");
+    let dropcutter_in = DropCutterIn {
+        integrate: &integrate,
+    };
+    let again = w.eval::<DropCutterStage>(dropcutter_in).unwrap();
+    assert_eq!(again.digest, dropcutter.digest);
+    let view = artifacts::mapped_toolpath(&again).unwrap();
+    assert_eq!(lines(view.view()), lines(whole.view()));
+    drop(view);
+    {
+        let seen = events.0.lock().unwrap();
+        assert!(seen.iter().any(|e| matches!(e,
+            Event::CacheCorrupt { stage, object, .. }
+                if stage == "dropcutter" && *object == hex.to_string())));
+        assert!(
+            matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
+            if stage == "dropcutter")
+        );
+    }
+
+    // Missing lines: an error to read, rebuilt by the next evaluation.
+    std::fs::remove_file(&object).unwrap();
+    assert!(artifacts::mapped_toolpath(&again).is_err());
+    let third = w.eval::<DropCutterStage>(dropcutter_in).unwrap();
+    assert_eq!(third.digest, dropcutter.digest);
+    assert_eq!(read(&store, &third.value().unwrap().lines), whole.bytes());
 }

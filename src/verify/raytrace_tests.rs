@@ -140,7 +140,7 @@ fn milled_rasters_have_no_seam() {
     };
     let mill = |f: &FacetField| {
         let tp = no_progress(|p| drop_cutter(f, &tool, &path, p)).unwrap();
-        milled_surface(&tp, &tool, 0.04).unwrap()
+        milled_surface(&tp.view(), &tool, 0.04).unwrap()
     };
     let sigma = 1.0;
     let m = material(sigma);

@@ -252,6 +252,6 @@ mod stage_speed {
         let field = large_tile_field(300, 300, 8, 9.2);
         let tp =
             no_progress(|p| drop_cutter(&field, &spiral_tool(), &paper_path_params(), p)).unwrap();
-        assert!(tp.positions > 0);
+        assert!(tp.meta.positions > 0);
     }
 }

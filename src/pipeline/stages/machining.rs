@@ -8,7 +8,7 @@ use crate::engine::blob::write_failed;
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::machining::{self, MachiningError};
-use crate::pipeline::artifacts::{GcodeOut, MilledOut, SurfaceOut};
+use crate::pipeline::artifacts::{mapped_toolpath, GcodeOut, MilledOut, SurfaceOut, ToolpathOut};
 use crate::pipeline::context::{FromTile, TileContext};
 use crate::pipeline::stages::design::IntegrateStage;
 use crate::project::model::{
@@ -26,6 +26,10 @@ fn machining_failed(e: MachiningError) -> StageError {
 /// Samples of the as-milled raster computed and written per band (1 M samples, 4 MiB):
 /// enough rows for both cores, a bounded buffer whatever the raster's size.
 const MILLED_BAND_SAMPLES: usize = 1 << 20;
+
+/// Tool positions of the drop-cutter computed and written per band (1 M positions: a few
+/// hundred scan lines at 300×300, both cores busy, a bounded buffer of reduced lines).
+const DROP_BAND_POSITIONS: usize = 1 << 20;
 
 /// The designed surface as a binary STL and a 16-bit height PNG at the machine step.
 pub struct SurfaceStage;
@@ -134,7 +138,7 @@ impl FromTile for DropCutterParams {
 }
 
 impl DropCutterParams {
-    fn path_params(&self) -> machining::PathParams {
+    pub(crate) fn path_params(&self) -> machining::PathParams {
         let mm = self.units.mm();
         machining::PathParams {
             step_along_mm: *self.step_along * mm,
@@ -154,11 +158,13 @@ inputs! {
 
 impl Stage for DropCutterStage {
     const NAME: &'static str = "dropcutter";
-    const VERSION: u32 = 2;
+    // 3: the lines are a blob (`machining::stream`, layout 1) written a band of lines at a
+    //    time, the output only their metadata (issue 14); same lines.
+    const VERSION: u32 = 3;
     const LONG: bool = true;
     type Params = DropCutterParams;
     type Inputs<'a> = DropCutterIn<'a>;
-    type Output = machining::Toolpath;
+    type Output = ToolpathOut;
     fn run(
         p: &DropCutterParams,
         i: &DropCutterIn,
@@ -167,8 +173,16 @@ impl Stage for DropCutterStage {
         let f = &i.integrate.value()?.facets;
         let mm = p.units.mm();
         let tool = p.tool.to_tool(mm);
-        machining::drop_cutter_reduced(f, &tool, &p.path_params(), *p.tolerance * mm, ctx.progress)
-            .map_err(machining_failed)
+        let plan = machining::DropPlan::new(f, &tool, &p.path_params(), Some(*p.tolerance * mm))
+            .map_err(machining_failed)?;
+        // Streamed into the store a band at a time: the toolpath never exists whole here.
+        let band = plan.band_lines(DROP_BAND_POSITIONS);
+        let (lines, ()) =
+            ctx.blob(|w| plan.write(band, ctx.progress, w).map_err(machining_failed))?;
+        Ok(ToolpathOut {
+            meta: plan.meta().clone(),
+            lines,
+        })
     }
 }
 
@@ -300,7 +314,9 @@ impl Stage for ToolpathStage {
     type Inputs<'a> = ToolpathIn<'a>;
     type Output = GcodeOut;
     fn run(p: &ToolpathParams, i: &ToolpathIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
-        let tp = i.dropcutter.value()?;
+        // The toolpath is read in place, a line at a time, from the mapped blob.
+        let mapped = mapped_toolpath(i.dropcutter)?;
+        let tp = mapped.view();
         let f = &i.integrate.value()?.facets;
         let tool = p.tool.to_tool(p.units.mm());
         // Streamed into the store as it is written: the program never exists whole here.
@@ -311,7 +327,7 @@ impl Stage for ToolpathStage {
         Ok(GcodeOut {
             gcode,
             stats,
-            steep_facets: tp.steep_facets.len(),
+            steep_facets: tp.meta.steep_facets.len(),
         })
     }
 }
@@ -362,15 +378,17 @@ impl Stage for MilledStage {
     type Inputs<'a> = MilledIn<'a>;
     type Output = MilledOut;
     fn run(p: &MilledParams, i: &MilledIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
-        let tp = i.dropcutter.value()?;
+        // The envelope sweeps the mapped lines in place: no copy of the points.
+        let mapped = mapped_toolpath(i.dropcutter)?;
         let step = if *p.milled_step > 0.0 {
             *p.milled_step
         } else {
             p.step_along.max(*p.step_across)
         };
         let mm = p.units.mm();
-        let plan = machining::milled::MilledPlan::new(&tp, &p.tool.to_tool(mm), step * mm)
-            .map_err(machining_failed)?;
+        let plan =
+            machining::milled::MilledPlan::new(&mapped.view(), &p.tool.to_tool(mm), step * mm)
+                .map_err(machining_failed)?;
         let (heights, ()) = ctx.blob(|w| {
             let (mut bytes, mut done) = (Vec::new(), 0);
             plan.bands(MILLED_BAND_SAMPLES.div_ceil(plan.nx), |band| {

@@ -432,3 +432,30 @@ fn fmt_fixed_integer_path_matches_format() {
         }
     }
 }
+
+/// A toolpath not reduced yet is reduced line by line as it is written: the program is the
+/// one written from the toolpath the drop-cutter reduced itself (both zig-zag and one-way
+/// links), so reading lines one at a time changes no byte.
+#[test]
+fn an_unreduced_toolpath_writes_the_program_of_the_reduced_one() {
+    for direction in [Direction::ZigZag, Direction::OneWay] {
+        let (field, tool, full) = setup(direction);
+        let gp = params(Dialect::Linuxcnc, GcodeUnits::Mm);
+        let pp = PathParams {
+            step_along_mm: 0.05,
+            step_across_mm: 0.1,
+            direction,
+            ..PathParams::default()
+        };
+        let reduced = no_progress(|p| {
+            crate::machining::drop_cutter_reduced(&field, &tool, &pp, gp.tolerance_mm, p)
+        })
+        .unwrap();
+        assert!(reduced.view().point_count() * 2 < full.view().point_count());
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let sa = write_gcode(&full.view(), &field, &tool, &gp, &limits(), &mut a).unwrap();
+        let sb = write_gcode(&reduced.view(), &field, &tool, &gp, &limits(), &mut b).unwrap();
+        assert_eq!(sa, sb);
+        assert!(a == b, "{direction:?}: the programs differ");
+    }
+}

@@ -174,7 +174,7 @@ impl Design {
 }
 
 /// The first tile's recentred microfacet distribution, as the pipeline computes it.
-fn recentred_mfd(project: &Project) -> Res<(crate::types::SlopeGrid, Lobe)> {
+pub(crate) fn recentred_mfd(project: &Project) -> Res<(crate::types::SlopeGrid, Lobe)> {
     let tile = &project.tiles[0];
     let design = &project.file.design;
     let grid = target::GridSpec {

@@ -33,6 +33,28 @@
 //! 300×300 in 117 s, A_v 0.0377, 0.139 valleys per edge (the shipped 30×30 spiral: 0.0421,
 //! 0.149). Dealing each block its p band with q at random instead gave 0.275 valleys per
 //! edge at 300×300: a rougher sampling of the slopes anneals to more valleys.
+//!
+//! Where the 300×300 tile's remaining excess of valleys came from, measured with
+//! `vedge_harness` on the pipeline's own spiral samples (tool-aware; 20 of the 100 blocks,
+//! 40 for the temperatures):
+//! - Not the sampling. Blocks dealt from the 90,000 samples, with the tool priced as on
+//!   1.016 mm facets, have 0.1541 valleys per edge; 30×30 tiles of 900-sample CCVTs of their
+//!   own, 0.1535 (20 each). The shipped spiral (seed 2009, 0.1494) is one such draw, 3 %
+//!   below their mean; a block's count spreads by about ±7 %.
+//! - The tool on small facets. On 0.254 mm facets the tip's V strip is 4× a facet's share
+//!   and the mis-cut width is 90 % of E (75 % at 1.016 mm): the blocks have 4.5 % more
+//!   valleys than priced as on 1.016 mm facets, for 1.4 % less mis-cut width.
+//! - The temperature. At the schedule's temperatures the blocks had A_v 0.0391, 0.1617
+//!   valleys per edge and 0.0141 mis-cut per edge; at 0.8× 0.0400, 0.1497, 0.0141; at
+//!   [`BLOCK_TEMPERATURE`] = 0.7× 0.0390, 0.1440, 0.0140, E within 0.2 % (its closure term
+//!   I 10 % higher): a colder anneal repairs the closure with fewer breaks of the dome's
+//!   order, a hotter one breaks more (2×: 0.198). More restarts lower E and raise the
+//!   valleys (6 restarts: 0.1638), so the extra time is not spent on them.
+//!
+//! Tiles arranged whole (up to 59 facets a side, every shipped example) keep the tuned
+//! schedule. (The spiral's 30×30 tile at 0.7× measured A_v 0.0346 and 0.1228 valleys per
+//! edge at a lower E: the whole-tile schedule may be too hot as well, but changing it moves
+//! every shipped design.)
 
 use super::energy::{energies, Weights};
 use super::{anneal, random_arrangement, Annealed, Schedule};
@@ -45,6 +67,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 pub(super) const BLOCK_SIDE: usize = 30;
 /// Sweeps per block = the schedule's sweeps / this (3,500 by default).
 const BLOCK_SWEEP_DIVISOR: u32 = 2;
+/// A block anneals at this fraction of the schedule's temperatures (module doc: on 0.254 mm
+/// facets it keeps more of the dome's order, for the same energy and mis-cut width).
+const BLOCK_TEMPERATURE: f64 = 0.7;
 
 /// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
 /// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the
@@ -146,6 +171,8 @@ pub(super) fn anneal_blocks(
     let shares = deal(&base, &cap);
     let block_schedule = Schedule {
         sweeps: (schedule.sweeps / BLOCK_SWEEP_DIVISOR).max(1),
+        t_start: schedule.t_start * BLOCK_TEMPERATURE,
+        t_end: schedule.t_end * BLOCK_TEMPERATURE,
         domes: 1,
         ..*schedule
     };
@@ -311,6 +338,130 @@ mod tests {
             "{} vs {}",
             a.energies.v_count,
             r.v_count
+        );
+    }
+
+    /// The pipeline's own spiral samples (cached under /tmp/vedge), for [`vedge_harness`].
+    fn pipeline_samples(n: usize) -> Samples {
+        seeded_samples(n, None)
+    }
+
+    fn seeded_samples(n: usize, seed: Option<u64>) -> Samples {
+        let dir = std::env::temp_dir().join("glint-vedge-harness");
+        let path = dir.join(format!("samples-{n}-{seed:?}.json"));
+        if let Ok(b) = std::fs::read(&path) {
+            return serde_json::from_slice(&b).unwrap();
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let project = crate::project::load(&root.join("projects/spiral.toml")).unwrap();
+        let (mfd, _) = crate::bench::recentred_mfd(&project).unwrap();
+        let seed = seed.unwrap_or(project.tiles[0].seed.value);
+        let s = crate::design::sample::sample(&mfd, n, &Default::default(), seed)
+            .unwrap()
+            .samples;
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(&path, serde_json::to_vec(&s).unwrap()).unwrap();
+        s
+    }
+
+    /// Where the 300×300 tile's excess valleys come from: the pipeline's 900 and 90,000
+    /// spiral samples, tool-aware as the stage arranges them, the 30×30 whole against some of
+    /// the 300×300's blocks (each cyclic, so its wrap stands for its seam).
+    /// `GLINT_VEDGE_BLOCKS=10 GLINT_VEDGE_SWEEPS=3500 cargo test --release --lib vedge_harness -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn vedge_harness() {
+        use crate::project::model::ArrangementDef;
+        let env = |k: &str, d: &str| std::env::var(k).unwrap_or(d.into());
+        let nblocks: usize = env("GLINT_VEDGE_BLOCKS", "10").parse().unwrap();
+        let small_sweeps: Vec<u32> = env("GLINT_VEDGE_SMALL_SWEEPS", "7000")
+            .split(',')
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        let block_sweeps: u32 = env("GLINT_VEDGE_SWEEPS", "3500").parse().unwrap();
+        let tool = crate::machining::bench::spiral_tool();
+        let av = |f: &SlopeField, mm: f64| {
+            use crate::design::integrate::{integrate, surface_metrics};
+            surface_metrics(&integrate(f, mm, Default::default())).a_v
+        };
+        let def = ArrangementDef::default();
+        let schedule = def.tool_aware_schedule(&tool);
+        for &sw in &small_sweeps {
+            let s = pipeline_samples(900);
+            let wts = def.tool_aware_weights(&tool, 1.016);
+            let ts: f64 = env("GLINT_VEDGE_SMALL_TSCALE", "1").parse().unwrap();
+            let sc = Schedule {
+                sweeps: sw,
+                t_start: schedule.t_start * ts,
+                t_end: schedule.t_end * ts,
+                ..schedule
+            };
+            let t = std::time::Instant::now();
+            let a = no_progress(|p| anneal(&s, 30, 30, &wts, &sc, 2009, p)).unwrap();
+            let sm = av(&a.field, 1.016);
+            println!(
+                "30×30 sweeps {sw} tscale {ts}: {:.1} s, A_v {sm:.4}, V per edge {:.4}, E {:.4e} C {:.4} T {:.1}",
+                t.elapsed().as_secs_f64(),
+                a.energies.v_count as f64 / 1800.0,
+                a.energies.e,
+                a.energies.c,
+                a.energies.t
+            );
+        }
+        if nblocks == 0 {
+            return;
+        }
+        let s = pipeline_samples(90_000);
+        let mm: f64 = env("GLINT_VEDGE_BLOCK_MM", "0.254").parse().unwrap();
+        let fresh = env("GLINT_VEDGE_FRESH", "0") == "1";
+        let wts = def.tool_aware_weights(&tool, mm);
+        let judge = def.tool_aware_weights(&tool, 0.254);
+        let tscale: f64 = env("GLINT_VEDGE_TSCALE", &BLOCK_TEMPERATURE.to_string())
+            .parse()
+            .unwrap();
+        let base = random_arrangement(&s, 300, 300, 2009);
+        let shares = deal(&base, &[900; 100]);
+        let sc = Schedule {
+            sweeps: block_sweeps,
+            restarts: env("GLINT_VEDGE_RESTARTS", "2").parse().unwrap(),
+            t_start: schedule.t_start * tscale,
+            t_end: schedule.t_end * tscale,
+            ..schedule
+        };
+        let t = std::time::Instant::now();
+        let picked: Vec<usize> = (0..nblocks).map(|k| k * 100 / nblocks).collect();
+        let res: Vec<(u64, f64, f64, f64, f64, f64)> = picked
+            .par_iter()
+            .map(|&b| {
+                let bs = if fresh {
+                    seeded_samples(900, Some(5000 + b as u64))
+                } else {
+                    Samples {
+                        slopes: shares[b]
+                            .iter()
+                            .map(|&i| [base.p[i as usize], base.q[i as usize]])
+                            .collect(),
+                    }
+                };
+                let a = no_progress(|p| anneal(&bs, 30, 30, &wts, &sc, 77 + b as u64, p)).unwrap();
+                let j = energies(&a.field, &judge);
+                (a.energies.v_count, j.t, j.e, j.c, j.i, av(&a.field, 0.254))
+            })
+            .collect();
+        let v: u64 = res.iter().map(|r| r.0).sum();
+        let mean = |f: fn(&(u64, f64, f64, f64, f64, f64)) -> f64| {
+            res.iter().map(f).sum::<f64>() / res.len() as f64
+        };
+        println!(
+            "{nblocks} blocks of the 90k, sweeps {block_sweeps} tscale {tscale}: {:.1} s, A_v {:.4}, V per edge {:.4}, at 0.254 mm T per edge {:.4} E {:.5e} C {:.4} I {:.3e} (per block {:?})",
+            t.elapsed().as_secs_f64(),
+            mean(|r| r.5),
+            v as f64 / (1800.0 * nblocks as f64),
+            mean(|r| r.1) / 1800.0,
+            mean(|r| r.2),
+            mean(|r| r.3),
+            mean(|r| r.4),
+            res.iter().map(|r| r.0).collect::<Vec<_>>()
         );
     }
 }

@@ -342,8 +342,9 @@ impl Stage for ArrangeStage {
     // 3: the tool term, domes for max_depth (issue 12); 4: tool weight 0.3 by default.
     // 5: tiles of two or more 30×30 blocks are arranged block by block (issue 14).
     // 6: the temperature scale probes the tool on 1.016 mm facets, whatever the facet size;
-    // blocks get more of the sweeps (issue 14).
-    const VERSION: u32 = 6;
+    // blocks get more of the sweeps (issue 14). 7: blocks anneal at 0.7× the temperatures
+    // (issue 14).
+    const VERSION: u32 = 7;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;

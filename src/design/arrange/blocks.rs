@@ -430,7 +430,9 @@ mod tests {
         };
         let t = std::time::Instant::now();
         let picked: Vec<usize> = (0..nblocks).map(|k| k * 100 / nblocks).collect();
-        let res: Vec<(u64, f64, f64, f64, f64, f64)> = picked
+        /// One annealed block's figures: valleys, then T, E, C, I at 0.254 mm, and A_v.
+        struct Figures([f64; 6]);
+        let res: Vec<Figures> = picked
             .par_iter()
             .map(|&b| {
                 let bs = if fresh {
@@ -445,23 +447,27 @@ mod tests {
                 };
                 let a = no_progress(|p| anneal(&bs, 30, 30, &wts, &sc, 77 + b as u64, p)).unwrap();
                 let j = energies(&a.field, &judge);
-                (a.energies.v_count, j.t, j.e, j.c, j.i, av(&a.field, 0.254))
+                Figures([
+                    a.energies.v_count as f64,
+                    j.t,
+                    j.e,
+                    j.c,
+                    j.i,
+                    av(&a.field, 0.254),
+                ])
             })
             .collect();
-        let v: u64 = res.iter().map(|r| r.0).sum();
-        let mean = |f: fn(&(u64, f64, f64, f64, f64, f64)) -> f64| {
-            res.iter().map(f).sum::<f64>() / res.len() as f64
-        };
+        let mean = |k: usize| res.iter().map(|r| r.0[k]).sum::<f64>() / res.len() as f64;
         println!(
-            "{nblocks} blocks of the 90k, sweeps {block_sweeps} tscale {tscale}: {:.1} s, A_v {:.4}, V per edge {:.4}, at 0.254 mm T per edge {:.4} E {:.5e} C {:.4} I {:.3e} (per block {:?})",
+            "{nblocks} blocks of the 90k, sweeps {block_sweeps} tscale {tscale}: {:.1} s, A_v {:.4}, V per edge {:.4}, at 0.254 mm T per edge {:.4} E {:.5e} C {:.4} I {:.3e} (valleys per block {:?})",
             t.elapsed().as_secs_f64(),
-            mean(|r| r.5),
-            v as f64 / (1800.0 * nblocks as f64),
-            mean(|r| r.1) / 1800.0,
-            mean(|r| r.2),
-            mean(|r| r.3),
-            mean(|r| r.4),
-            res.iter().map(|r| r.0).collect::<Vec<_>>()
+            mean(5),
+            mean(0) / 1800.0,
+            mean(1) / 1800.0,
+            mean(2),
+            mean(3),
+            mean(4),
+            res.iter().map(|r| r.0[0]).collect::<Vec<_>>()
         );
     }
 }

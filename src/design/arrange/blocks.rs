@@ -341,27 +341,22 @@ mod tests {
         );
     }
 
-    /// The pipeline's own spiral samples (cached under /tmp/vedge), for [`vedge_harness`].
+    /// The pipeline's own spiral samples, for [`vedge_harness`].
     fn pipeline_samples(n: usize) -> Samples {
         seeded_samples(n, None)
     }
 
+    /// `n` CCVT samples of the spiral's recentred MFD, as the pipeline draws them (seed:
+    /// the tile's, unless given). Drawn afresh every run (about 5 s for 90,000), so the
+    /// harness never reads samples an older build left behind.
     fn seeded_samples(n: usize, seed: Option<u64>) -> Samples {
-        let dir = std::env::temp_dir().join("glint-vedge-harness");
-        let path = dir.join(format!("samples-{n}-{seed:?}.json"));
-        if let Ok(b) = std::fs::read(&path) {
-            return serde_json::from_slice(&b).unwrap();
-        }
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let project = crate::project::load(&root.join("projects/spiral.toml")).unwrap();
         let (mfd, _) = crate::bench::recentred_mfd(&project).unwrap();
         let seed = seed.unwrap_or(project.tiles[0].seed.value);
-        let s = crate::design::sample::sample(&mfd, n, &Default::default(), seed)
+        crate::design::sample::sample(&mfd, n, &Default::default(), seed)
             .unwrap()
-            .samples;
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(&path, serde_json::to_vec(&s).unwrap()).unwrap();
-        s
+            .samples
     }
 
     /// Where the 300×300 tile's excess valleys come from: the pipeline's 900 and 90,000

@@ -6,6 +6,7 @@
 use super::*;
 use crate::engine::blob::copy_blob;
 use crate::engine::InFlight;
+use std::path::PathBuf;
 
 struct Events(Mutex<Vec<Event>>);
 impl Sink for Events {
@@ -23,6 +24,30 @@ fn read(store: &Store, blob: &Blob) -> Vec<u8> {
     let mut bytes = Vec::new();
     copy_blob(store, blob, &mut bytes).expect("blob is intact");
     bytes
+}
+
+/// Change one byte of `blob`'s object in the store's folder (`cache`) with `flip`, in
+/// place, as a failing disk would; returns the object's path.
+fn damage(cache: &Path, blob: &Blob, at: fn(usize) -> usize, flip: fn(u8) -> u8) -> PathBuf {
+    let hex = blob.digest().to_hex();
+    let object = cache.join("cas").join(&hex[..2]).join(hex.as_str());
+    let mut bytes = std::fs::read(&object).unwrap();
+    let i = at(bytes.len());
+    bytes[i] = flip(bytes[i]);
+    std::fs::write(&object, &bytes).unwrap();
+    object
+}
+
+/// The engine reported `blob` of `stage` as corrupt, and its last event is `stage` built.
+fn assert_corrupt_then_rebuilt(events: &Events, stage_name: &str, blob: &Blob) {
+    let hex = blob.digest().to_hex().to_string();
+    let seen = events.0.lock().unwrap();
+    assert!(seen.iter().any(|e| matches!(e,
+        Event::CacheCorrupt { stage, object, .. } if stage == stage_name && *object == hex)));
+    assert!(
+        matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
+        if stage == stage_name)
+    );
 }
 
 /// The tile's stages up to the drop-cutter.
@@ -107,23 +132,16 @@ fn the_streamed_program_is_write_gcode_into_memory_and_a_damaged_one_is_rebuilt(
     assert_eq!(toolpath.value().unwrap().stats, stats);
 
     // Damage the program in the cache: the next evaluation rebuilds it.
-    let hex = program.digest().to_hex();
-    let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
-    let mut bytes = std::fs::read(&object).unwrap();
-    let at = bytes.len() / 2;
-    bytes[at] = if bytes[at] == b'1' { b'2' } else { b'1' };
-    std::fs::write(&object, &bytes).unwrap();
+    damage(
+        cache.path(),
+        &program,
+        |n| n / 2,
+        |b| if b == b'1' { b'2' } else { b'1' },
+    );
     let again = w.eval::<ToolpathStage>(toolpath_in).unwrap();
     assert_eq!(again.digest, toolpath.digest);
     assert_eq!(read(&store, &program), in_memory);
-    let seen = events.0.lock().unwrap();
-    assert!(seen.iter().any(|e| matches!(e,
-        Event::CacheCorrupt { stage, object, .. }
-            if stage == "toolpath" && *object == hex.to_string())));
-    assert!(
-        matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
-        if stage == "toolpath")
-    );
+    assert_corrupt_then_rebuilt(&events, "toolpath", &program);
 }
 
 #[test]
@@ -169,12 +187,7 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
 
     // Damage the raster in the cache: reading it fails, and the next evaluation rebuilds it.
     let blob = milled.value().unwrap().heights;
-    let hex = blob.digest().to_hex();
-    let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
-    let mut bytes = std::fs::read(&object).unwrap();
-    let at = bytes.len() / 2 + 1;
-    bytes[at] ^= 0x40;
-    std::fs::write(&object, &bytes).unwrap();
+    let object = damage(cache.path(), &blob, |n| n / 2 + 1, |b| b ^ 0x40);
     let err = artifacts::milled_heights(&milled)
         .err()
         .expect("a damaged raster is no view");
@@ -185,16 +198,7 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
         artifacts::milled_heights(&again).unwrap().view(),
         whole.view()
     );
-    {
-        let seen = events.0.lock().unwrap();
-        assert!(seen.iter().any(|e| matches!(e,
-            Event::CacheCorrupt { stage, object, .. }
-                if stage == "milled" && *object == hex.to_string())));
-        assert!(
-            matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
-            if stage == "milled")
-        );
-    }
+    assert_corrupt_then_rebuilt(&events, "milled", &blob);
 
     // A missing raster: an error to read, rebuilt by the next evaluation.
     std::fs::remove_file(&object).unwrap();
@@ -251,12 +255,7 @@ fn the_toolpath_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
     drop(mapped);
 
     // Damage the lines in the cache: reading them fails, the next evaluation rebuilds them.
-    let hex = out.lines.digest().to_hex();
-    let object = cache.path().join("cas").join(&hex[..2]).join(hex.as_str());
-    let mut bytes = std::fs::read(&object).unwrap();
-    let at = bytes.len() / 2 + 3;
-    bytes[at] ^= 0x10;
-    std::fs::write(&object, &bytes).unwrap();
+    let object = damage(cache.path(), &out.lines, |n| n / 2 + 3, |b| b ^ 0x10);
     let err = artifacts::mapped_toolpath(&dropcutter)
         .err()
         .expect("a damaged toolpath is no view");
@@ -269,16 +268,7 @@ fn the_toolpath_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
     let view = artifacts::mapped_toolpath(&again).unwrap();
     assert_eq!(lines(view.view()), lines(whole.view()));
     drop(view);
-    {
-        let seen = events.0.lock().unwrap();
-        assert!(seen.iter().any(|e| matches!(e,
-            Event::CacheCorrupt { stage, object, .. }
-                if stage == "dropcutter" && *object == hex.to_string())));
-        assert!(
-            matches!(seen.last(), Some(Event::Stage { stage, status: Status::Built, .. })
-            if stage == "dropcutter")
-        );
-    }
+    assert_corrupt_then_rebuilt(&events, "dropcutter", &out.lines);
 
     // Missing lines: an error to read, rebuilt by the next evaluation.
     std::fs::remove_file(&object).unwrap();

@@ -65,12 +65,17 @@ pub const GRAPH: &[Node] = &[
     Node::of::<ReportStage>(),
 ];
 
-fn value<S: Stage>(tile: &str, a: &Artifact<S>) -> Result<Arc<S::Output>, TileFailure> {
-    a.value().map_err(|error| TileFailure {
+/// The [`TileFailure`] of stage `S` of `tile` failing with an error.
+fn failed_in<S: Stage>(tile: &str) -> impl FnOnce(crate::engine::StageError) -> TileFailure + '_ {
+    move |error| TileFailure {
         tile: tile.to_string(),
         stage: S::NAME.to_string(),
         error,
-    })
+    }
+}
+
+fn value<S: Stage>(tile: &str, a: &Artifact<S>) -> Result<Arc<S::Output>, TileFailure> {
+    a.value().map_err(failed_in::<S>(tile))
 }
 
 /// [`artifacts::milled_heights`], failing as [`value`] does.
@@ -78,11 +83,7 @@ fn milled_heights(
     tile: &str,
     a: &Artifact<MilledStage>,
 ) -> Result<artifacts::MilledHeights, TileFailure> {
-    artifacts::milled_heights(a).map_err(|error| TileFailure {
-        tile: tile.to_string(),
-        stage: MilledStage::NAME.to_string(),
-        error,
-    })
+    artifacts::milled_heights(a).map_err(failed_in::<MilledStage>(tile))
 }
 
 /// [`artifacts::mapped_toolpath`], failing as [`value`] does.
@@ -90,11 +91,7 @@ fn mapped_toolpath(
     tile: &str,
     a: &Artifact<DropCutterStage>,
 ) -> Result<artifacts::MappedToolpath, TileFailure> {
-    artifacts::mapped_toolpath(a).map_err(|error| TileFailure {
-        tile: tile.to_string(),
-        stage: DropCutterStage::NAME.to_string(),
-        error,
-    })
+    artifacts::mapped_toolpath(a).map_err(failed_in::<DropCutterStage>(tile))
 }
 
 /// Evaluates stages of one tile: parameters from the tile's context, inputs as given.

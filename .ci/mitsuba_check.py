@@ -12,12 +12,17 @@ degrees of the angle plane) must be <= 0.1 deg designed and <= 0.2 deg as-milled
 
     mitsuba_check.py EXPORT_DIR [--rays N] [--seed S] [--json OUT]
 
+A tile whose export is byte-identical to one already traced (a panel's repeated tiles),
+names aside, takes that tile's figures instead of being traced again: the trace is seeded,
+so it could only repeat them.
+
 The pieces are reusable (a later issue benchmarks glint's tracer against Mitsuba on the
 same mesh): facet_mesh / raster_mesh build the meshes glint traces, write_ply stores them,
 tile_scene makes the 3x3 scene, trace returns the exit directions, weights and paths per
 second, and bin_exitant / exact_w1_deg compare distributions.
 """
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -360,6 +365,26 @@ def check_tile(mi, dr, tile_dir, rays, seed, work):
     return rows
 
 
+def export_digest(tile_dir):
+    """BLAKE2 of everything `check_tile` reads from a tile's export except its names.
+
+    A panel repeats tiles (`ring-1b` is `ring-1`): their exports are byte-identical, and the
+    trace is seeded, so tracing the copy again would only repeat the same figures."""
+    h = hashlib.blake2b(digest_size=16)
+    g = json.load(open(os.path.join(tile_dir, "glint.json")))
+    g.pop("project", None)
+    g.pop("tile", None)
+    h.update(json.dumps(g, sort_keys=True).encode())
+    for name in ("designed.json", "milled.json", "milled.f32"):
+        path = os.path.join(tile_dir, name)
+        h.update(name.encode())
+        if os.path.exists(path):
+            with open(path, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("export_dir")
@@ -376,9 +401,20 @@ def main():
         print(f"no exported tiles under {a.export_dir}")
         return 1
     rows = []
+    traced = {}  # export digest -> (project/tile, rows) of the first tile with that export
     with tempfile.TemporaryDirectory() as work:
         for t in tiles:
-            rows.extend(check_tile(mi, dr, t, a.rays, a.seed, work))
+            key = export_digest(t)
+            if key in traced:
+                first, first_rows = traced[key]
+                g = json.load(open(os.path.join(t, "glint.json")))
+                for r in first_rows:
+                    rows.append(dict(r, project=g["project"], tile=g["tile"], same_as=first))
+                continue
+            tile_rows = check_tile(mi, dr, t, a.rays, a.seed, work)
+            if tile_rows:
+                traced[key] = (tile_rows[0]["project"] + "/" + tile_rows[0]["tile"], tile_rows)
+            rows.extend(tile_rows)
     print(f"{'project/tile':22} {'surface':8} {'tris':>9} {'W1 exact':>9} {'limit':>6} "
           f"{'glint½':>7} {'L1':>6} {'floor':>6} {'refl M/g':>13} {'out M/g':>15} {'leaked':>7} {'Mpaths/s':>8}")
     for r in rows:
@@ -387,7 +423,8 @@ def main():
               f"{r['l1']:6.3f} {r['glint_l1_noise_floor']:6.3f} {r['reflected_mitsuba']:6.4f}/{r['reflected_glint']:6.4f} "
               f"{r['outside_mitsuba']:7.4f}/{r['outside_glint']:7.4f} "
               f"{r['mitsuba_leaked']:.1e} {r['mitsuba_paths_per_s'] / 1e6:8.2f} "
-              f"{'ok' if r['ok'] else 'FAIL'}")
+              f"{'ok' if r['ok'] else 'FAIL'}"
+              + (f" (export identical to {r['same_as']}: not traced again)" if "same_as" in r else ""))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -8,6 +8,9 @@ use crate::types::{FacetField, SlopeField};
 use rustfft::num_complex::Complex64;
 use rustfft::FftPlanner;
 
+mod depth;
+pub use depth::{fit_depth, DepthError};
+
 /// How facet centre heights are found from the slopes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum IntegrateMethod {
@@ -60,69 +63,6 @@ pub fn integrate(field: &SlopeField, facet_size_mm: f64, method: IntegrateMethod
         q,
         z_mm: z,
     }
-}
-
-/// Why facet heights cannot fit within a depth.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error(
-    "the design needs at least {needed_mm:.3} mm of depth (its steepest facet alone spans that), \
-     more than the {max_depth_mm} mm allowed"
-)]
-pub struct DepthError {
-    pub needed_mm: f64,
-    pub max_depth_mm: f64,
-}
-
-/// Fit the facets within `max_depth_mm` (top − bottom over the facet corners, issue 12):
-/// when deeper, each centre height is clamped into the band where its corners stay inside
-/// `[L, L + max_depth]`, with the band's floor L chosen to move the heights least
-/// (Σ |Δz| is convex in L: ternary search). The slopes never change; the walls clamping
-/// adds are the price of the depth. Returns whether anything moved; lowest centre at 0.
-pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, DepthError> {
-    let half = facets.facet_size_mm / 2.0;
-    let reach: Vec<f64> = (0..facets.z_mm.len())
-        .map(|i| (facets.p[i].abs() + facets.q[i].abs()) * half)
-        .collect();
-    let needed = reach.iter().fold(0.0f64, |m, r| m.max(2.0 * r));
-    if needed > max_depth_mm {
-        return Err(DepthError {
-            needed_mm: needed,
-            max_depth_mm,
-        });
-    }
-    let (top, bottom) = (facets.top_mm(), facets.bottom_mm());
-    if top - bottom <= max_depth_mm {
-        return Ok(false);
-    }
-    // A hair inside the limit, so rounding never lands a corner outside it.
-    let depth = max_depth_mm * (1.0 - 1e-9);
-    let clamp = |z: f64, r: f64, floor: f64| z.clamp(floor + r, floor + depth - r);
-    let cost = |floor: f64| -> f64 {
-        facets
-            .z_mm
-            .iter()
-            .zip(&reach)
-            .map(|(&z, &r)| (z - clamp(z, r, floor)).abs())
-            .sum()
-    };
-    let (mut lo, mut hi) = (bottom, top - depth);
-    for _ in 0..100 {
-        let (m1, m2) = (lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0);
-        if cost(m1) <= cost(m2) {
-            hi = m2;
-        } else {
-            lo = m1;
-        }
-    }
-    let floor = 0.5 * (lo + hi);
-    for (z, &r) in facets.z_mm.iter_mut().zip(&reach) {
-        *z = clamp(*z, r, floor);
-    }
-    let zmin = facets.z_mm.iter().cloned().fold(f64::INFINITY, f64::min);
-    for z in &mut facets.z_mm {
-        *z -= zmin;
-    }
-    Ok(true)
 }
 
 /// Solve the periodic equation (−Δ) z = rhs exactly (Σ rhs must be 0; mean z = 0).
@@ -510,56 +450,6 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
-
-    #[test]
-    fn fit_depth_is_exact_and_refuses_what_cannot_fit() {
-        let mut rng = Pcg64::seed_from_u64(12);
-        let (w, h) = (9, 7);
-        let field = SlopeField {
-            w,
-            h,
-            p: (0..w * h).map(|_| rng.gen_range(-0.3..0.3)).collect(),
-            q: (0..w * h).map(|_| rng.gen_range(-0.3..0.3)).collect(),
-        };
-        let free = integrate(&field, 1.3, IntegrateMethod::L1);
-        let natural = free.top_mm() - free.bottom_mm();
-        for limit in [0.9 * natural, 0.5 * natural] {
-            let mut f = free.clone();
-            let needed = (0..w * h)
-                .map(|i| (f.p[i].abs() + f.q[i].abs()) * 1.3)
-                .fold(0.0, f64::max);
-            if needed > limit {
-                assert_eq!(
-                    fit_depth(&mut f, limit),
-                    Err(DepthError {
-                        needed_mm: needed,
-                        max_depth_mm: limit
-                    })
-                );
-                continue;
-            }
-            assert_eq!(fit_depth(&mut f, limit), Ok(true));
-            let depth = f.top_mm() - f.bottom_mm();
-            assert!(
-                depth <= limit && depth > 0.999 * limit,
-                "{depth} vs {limit}"
-            );
-            assert_eq!((f.p.clone(), f.q.clone()), (free.p.clone(), free.q.clone()));
-            // Every corner of every facet, sampled on the surface itself, is in range.
-            let (lo, hi) = (f.bottom_mm(), f.top_mm());
-            for y in 0..=(h * 8) {
-                for x in 0..=(w * 8) {
-                    let z = f.height_at(x as f64 * 1.3 / 8.0, y as f64 * 1.3 / 8.0);
-                    assert!(z >= lo - 1e-12 && z <= hi + 1e-12);
-                }
-            }
-        }
-        let mut f = free.clone();
-        assert_eq!(fit_depth(&mut f, natural * 1.01), Ok(false));
-        assert_eq!(f, free);
-        let mut f = free.clone();
-        assert!(fit_depth(&mut f, 1e-3).is_err());
-    }
 
     fn random_field(w: usize, h: usize, seed: u64) -> SlopeField {
         let mut rng = Pcg64::seed_from_u64(seed);

@@ -435,7 +435,8 @@ impl Stage for IntegrateStage {
     const NAME: &'static str = "integrate";
     // 2: heights fitted within max_depth (issue 12). 3: the FFT solve transforms only the
     // Hermitian half of the columns (issue 14): the same heights up to rounding (~1e-15).
-    const VERSION: u32 = 3;
+    // 4: max_depth is a constraint of the L1 solve, not a clamp after it (issue 12).
+    const VERSION: u32 = 4;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;

@@ -6,8 +6,9 @@
 //! k×k blocks, each a smaller dome made of an even share of every slope, keeps the order
 //! (and the rows' closure) and divides the depth by about k, at the price of k seams per row.
 
-use crate::design::integrate::{integrate, IntegrateMethod};
-use crate::types::{Samples, SlopeField};
+use super::{anneal, Annealed, Schedule, Weights};
+use crate::design::integrate::{fit_depth, integrate, surface_metrics, IntegrateMethod};
+use crate::types::{Cancelled, Progress, Samples, SlopeField};
 
 /// `[start, end)` of part `k` of `n` cut into `parts` near-equal pieces.
 fn part(n: usize, parts: usize, k: usize) -> (usize, usize) {
@@ -121,6 +122,75 @@ pub fn domes_for_depth(
     })
 }
 
+/// A depth-bounded arrangement (issue 12). The annealing's energy cannot see the depth,
+/// and the walls the depth then costs vary widely from one start to the next. So the dome
+/// count whose ordered start fits (`domes_for_depth`, or the most tried) and one fewer are
+/// both annealed — the integration fits the depth itself now, and the annealing flattens
+/// a start: on the spiral within 2 mm two domes end 2.40 mm deep free and three 2.55 mm,
+/// A_v 0.0515 against 0.0563 once fitted — and the one whose L1 heights, fitted within
+/// the depth, have the least A_v is kept (the larger count on ties). Deterministic.
+/// Returns the arrangement and its dome count. Tiles of two or more 30×30 blocks (each
+/// block a dome, issue 14) anneal once, from `domes_for_depth`'s count.
+///
+/// Also tried on the spiral: each count from two seeds (lower A_v on average over six
+/// tile seeds, but the tile's own seed won on the spiral, at twice the time), and 0.7× or
+/// 1.5× the temperatures (no better over seeds).
+#[allow(clippy::too_many_arguments)]
+pub fn anneal_within_depth(
+    samples: &Samples,
+    w: usize,
+    h: usize,
+    weights: &Weights,
+    schedule: &Schedule,
+    seed: u64,
+    facet_size_mm: f64,
+    max_depth_mm: f64,
+    progress: &Progress,
+) -> Result<(Annealed, u32), Cancelled> {
+    let fits = domes_for_depth(
+        samples,
+        w,
+        h,
+        facet_size_mm,
+        max_depth_mm,
+        IntegrateMethod::LeastSquares,
+    );
+    let k0 = fits.map_or((w.min(h) / 4).max(1) as u32, |(k, _)| k);
+    // Tiles arranged block by block (issue 14) cost 100 times as much: one candidate.
+    let fewest = if super::blocks::plan(w, h, 1).is_some() {
+        k0
+    } else {
+        k0.saturating_sub(1).max(1)
+    };
+    // The fitting count first, so a tie keeps it.
+    let candidates: Vec<u32> = (fewest..=k0).rev().collect();
+    let total = candidates.len() as f64;
+    let mut best: Option<(f64, Annealed, u32)> = None;
+    for (c, &k) in candidates.iter().enumerate() {
+        let report = |f: f64| (progress.report)((c as f64 + f) / total);
+        let part = Progress {
+            cancel: progress.cancel,
+            report: &report,
+        };
+        let sc = Schedule {
+            domes: k,
+            ..*schedule
+        };
+        let a = anneal(samples, w, h, weights, &sc, seed, &part)?;
+        let mut f = integrate(&a.field, facet_size_mm, IntegrateMethod::L1);
+        // The stage refuses a sample too steep for the depth before it anneals.
+        let a_v = match fit_depth(&mut f, max_depth_mm) {
+            Ok(_) => surface_metrics(&f).a_v,
+            Err(_) => f64::INFINITY,
+        };
+        if best.as_ref().is_none_or(|(b, _, _)| a_v < *b) {
+            best = Some((a_v, a, k));
+        }
+    }
+    let (_, a, k) = best.expect("at least one candidate");
+    Ok((a, k))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -180,5 +250,125 @@ mod tests {
         assert_eq!(k, 2);
         assert!((d - d2).abs() < 1e-9);
         assert!(domes_for_depth(&s, w, h, 1.0, 1e-3, IntegrateMethod::LeastSquares).is_none());
+    }
+
+    /// The depth-bounded arrangement fits the depth, tries the fitting dome count and one
+    /// fewer, and keeps the one with less wall: never more than the fitting count alone.
+    #[test]
+    fn depth_bounded_arrangement_keeps_the_least_wall() {
+        use crate::design::arrange::{anneal, Schedule, Weights};
+        use crate::types::no_progress;
+        let (w, h) = (20, 14);
+        let samples = random_samples(w * h, 8);
+        let schedule = Schedule {
+            sweeps: 300,
+            restarts: 1,
+            ..Default::default()
+        };
+        let weights = Weights::default();
+        let one = integrate(
+            &start_field(&random_arrangement(&samples, w, h, 0), 1),
+            0.9,
+            IntegrateMethod::LeastSquares,
+        );
+        let limit = 0.6 * (one.top_mm() - one.bottom_mm());
+        let fitted_a_v = |a: &Annealed| {
+            let mut f = integrate(&a.field, 0.9, IntegrateMethod::L1);
+            fit_depth(&mut f, limit).unwrap();
+            assert!(f.top_mm() - f.bottom_mm() <= limit);
+            surface_metrics(&f).a_v
+        };
+        let (k0, _) =
+            domes_for_depth(&samples, w, h, 0.9, limit, IntegrateMethod::LeastSquares).unwrap();
+        assert!(k0 >= 2, "{k0}");
+        let (a, k) = no_progress(|p| {
+            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, p)
+        })
+        .unwrap();
+        assert!(k == k0 || k + 1 == k0, "{k} vs {k0}");
+        let alone = no_progress(|p| {
+            let sc = Schedule {
+                domes: k0,
+                ..schedule
+            };
+            anneal(&samples, w, h, &weights, &sc, 5, p)
+        })
+        .unwrap();
+        assert!(fitted_a_v(&a) <= fitted_a_v(&alone));
+        // The samples are all still there.
+        let mut got: Vec<[f64; 2]> = (0..w * h).map(|i| [a.field.p[i], a.field.q[i]]).collect();
+        let mut want = samples.slopes.clone();
+        got.sort_by(|x, y| x[0].total_cmp(&y[0]).then(x[1].total_cmp(&y[1])));
+        want.sort_by(|x, y| x[0].total_cmp(&y[0]).then(x[1].total_cmp(&y[1])));
+        assert_eq!(got, want);
+    }
+
+    /// What `max_depth = 2.0` costs the spiral: the pipeline's 900 samples, tool-aware as
+    /// the stage arranges them, from k×k domes at a temperature scale, integrated (L1) and
+    /// fitted within the depth.
+    /// `GLINT_DOMES=2,3 GLINT_DOMES_TSCALE=1,0.7 cargo test --release --lib domes_harness -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn domes_harness() {
+        use crate::design::arrange::Schedule;
+        use crate::project::model::ArrangementDef;
+        use crate::types::no_progress;
+        let env = |k: &str, d: &str| std::env::var(k).unwrap_or(d.into());
+        let list = |k: &str, d: &str| -> Vec<f64> {
+            env(k, d)
+                .split(',')
+                .filter_map(|x| x.parse().ok())
+                .collect()
+        };
+        let depth: f64 = env("GLINT_DOMES_DEPTH", "2.0").parse().unwrap();
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let project = crate::project::load(&root.join("projects/spiral.toml")).unwrap();
+        let (mfd, _) = crate::bench::recentred_mfd(&project).unwrap();
+        let sample_seed = project.tiles[0].seed.value;
+        let s = crate::design::sample::sample(&mfd, 900, &Default::default(), sample_seed)
+            .unwrap()
+            .samples;
+        let tool = crate::machining::bench::spiral_tool();
+        let def = ArrangementDef::default();
+        let wts = def.tool_aware_weights(&tool, 1.016);
+        let schedule = def.tool_aware_schedule(&tool);
+        if env("GLINT_DOMES_SELECT", "0") == "1" {
+            for seed in list("GLINT_DOMES_SEEDS", "2009") {
+                let (a, k) = no_progress(|p| {
+                    anneal_within_depth(&s, 30, 30, &wts, &schedule, seed as u64, 1.016, depth, p)
+                })
+                .unwrap();
+                let mut f = integrate(&a.field, 1.016, IntegrateMethod::L1);
+                fit_depth(&mut f, depth).unwrap();
+                let m = surface_metrics(&f);
+                println!(
+                    "selected seed {seed}: k {k} A_v {:.4} depth {:.4} V {}",
+                    m.a_v, m.depth_mm, m.v_count
+                );
+            }
+            return;
+        }
+        for k in list("GLINT_DOMES", "3") {
+            for ts in list("GLINT_DOMES_TSCALE", "1") {
+                for seed in list("GLINT_DOMES_SEEDS", "2009") {
+                    let seed = seed as u64;
+                    let sc = Schedule {
+                        domes: k as u32,
+                        t_start: schedule.t_start * ts,
+                        t_end: schedule.t_end * ts,
+                        ..schedule
+                    };
+                    let a = no_progress(|p| anneal(&s, 30, 30, &wts, &sc, seed, p)).unwrap();
+                    let mut f = integrate(&a.field, 1.016, IntegrateMethod::L1);
+                    let free = surface_metrics(&f);
+                    fit_depth(&mut f, depth).unwrap();
+                    let m = surface_metrics(&f);
+                    println!(
+                    "k {k} tscale {ts} seed {seed}: free A_v {:.4} depth {:.3}; fitted A_v {:.4} depth {:.4}; V {} E {:.4e} T {:.2}",
+                    free.a_v, free.depth_mm, m.a_v, m.depth_mm, m.v_count, a.energies.e, a.energies.t
+                );
+                }
+            }
+        }
     }
 }

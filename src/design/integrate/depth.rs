@@ -151,7 +151,13 @@ pub(crate) fn boxed_l1_heights(
     let (gx, gy) = edge_targets(field);
     let mut z: Vec<f64> = (0..n).map(|i| start[i].clamp(lo[i], hi[i])).collect();
     let right = |i: usize| if i % w + 1 == w { i + 1 - w } else { i + 1 };
-    let left = |i: usize| if i % w == 0 { i + w - 1 } else { i - 1 };
+    let left = |i: usize| {
+        if i.is_multiple_of(w) {
+            i + w - 1
+        } else {
+            i - 1
+        }
+    };
     let up = |i: usize| if i + w >= n { i + w - n } else { i + w };
     let down = |i: usize| if i < w { i + n - w } else { i - w };
     // Cross-edge slope differences b (the linear part of Δz along each edge).

@@ -343,8 +343,9 @@ impl Stage for ArrangeStage {
     // 5: tiles of two or more 30×30 blocks are arranged block by block (issue 14).
     // 6: the temperature scale probes the tool on 1.016 mm facets, whatever the facet size;
     // blocks get more of the sweeps (issue 14). 7: blocks anneal at 0.7× the temperatures
-    // (issue 14).
-    const VERSION: u32 = 7;
+    // (issue 14). 8: with max_depth, the candidate (dome count, seed) whose depth-fitted
+    // heights have the least A_v (issue 12).
+    const VERSION: u32 = 8;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -380,16 +381,26 @@ impl Stage for ArrangeStage {
                     .to_string(),
                 });
             }
-            // The least-squares heights of each candidate start: an FFT each, and close to
-            // what the L1 refinement gives.
-            let method = integrate::IntegrateMethod::LeastSquares;
-            schedule.domes = match arrange::domes_for_depth(samples, w, h, s, max_depth, method) {
-                Some((k, _)) => k,
-                None => (w.min(h) / 4).max(1) as u32,
-            };
         }
         let seed = *p.seed;
-        let annealed = arrange::anneal(samples, w, h, &weights, &schedule, seed, ctx.progress)?;
+        let annealed = match *p.max_depth {
+            Some(max_depth) => {
+                let (a, k) = arrange::anneal_within_depth(
+                    samples,
+                    w,
+                    h,
+                    &weights,
+                    &schedule,
+                    seed,
+                    s,
+                    max_depth,
+                    ctx.progress,
+                )?;
+                schedule.domes = k;
+                a
+            }
+            None => arrange::anneal(samples, w, h, &weights, &schedule, seed, ctx.progress)?,
+        };
         let random = arrange::random_arrangement(samples, w, h, seed ^ 0x5eed_0f7a_4d0e);
         let random_energies = arrange::energies(&random, &weights);
         Ok(Arranged {

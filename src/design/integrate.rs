@@ -202,7 +202,7 @@ fn next(i: usize, n: usize) -> usize {
 
 /// Edge target differences: x-edge (x,y)→(x+1,y) wants z(x+1) − z(x) = (p(x)+p(x+1))/2,
 /// the value making the two planes meet at the edge midpoint; likewise in y.
-fn edge_targets(field: &SlopeField) -> (Vec<f64>, Vec<f64>) {
+pub(super) fn edge_targets(field: &SlopeField) -> (Vec<f64>, Vec<f64>) {
     let (w, h) = (field.w, field.h);
     let mut gx = vec![0.0; w * h];
     let mut gy = vec![0.0; w * h];
@@ -340,7 +340,7 @@ fn l1_heights(field: &SlopeField, outer: usize) -> Vec<f64> {
 /// Minimise Σ wx(zr − z − gx)² + Σ wy(zu − z − gy)² by Jacobi-preconditioned CG on the
 /// (singular, consistent) normal equations, warm-started at `z0`, keeping the mean fixed.
 #[allow(clippy::too_many_arguments)]
-fn weighted_cg(
+pub(super) fn weighted_cg(
     z0: &[f64],
     wx: &[f64],
     wy: &[f64],

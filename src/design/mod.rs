@@ -10,6 +10,7 @@ mod asymmetric;
 pub mod compensate;
 pub mod deconvolve;
 pub mod integrate;
+pub mod ramp_walls;
 pub mod recenter;
 pub mod sample;
 pub mod target;

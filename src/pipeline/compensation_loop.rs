@@ -71,7 +71,14 @@ fn measure(
             sample: sample.as_ref().unwrap_or(first),
         },
     )?;
-    let integrate = w.eval::<IntegrateStage>(IntegrateIn { arrange: &arrange })?;
+    // Heights chosen for the as-milled walls belong to the tool-aware design only: the
+    // tool-blind comparison integrates as it always has.
+    let mut integrate_params = IntegrateParams::from_tile(w.cx);
+    if params.tool.is_none() {
+        integrate_params.ramp = None;
+    }
+    let integrate =
+        w.eval_with::<IntegrateStage>(&integrate_params, IntegrateIn { arrange: &arrange })?;
     let dropcutter = w.eval::<DropCutterStage>(DropCutterIn {
         integrate: &integrate,
     })?;

@@ -165,12 +165,13 @@ fn the_milled_raster_is_read_mapped_as_computed_and_a_damaged_one_is_rebuilt() {
 
     // The raster the core computes whole in memory, with the stage's parameters.
     let p = <MilledStage as Stage>::Params::from_tile(&cx);
-    let step = if *p.milled_step > 0.0 {
-        *p.milled_step
+    let r = &p.raster;
+    let step = if *r.milled_step > 0.0 {
+        *r.milled_step
     } else {
-        p.step_along.max(*p.step_across)
+        r.step_along.max(*r.step_across)
     };
-    let mm = p.units.mm();
+    let mm = r.units.mm();
     let whole = crate::machining::milled_surface(
         &artifacts::mapped_toolpath(&dropcutter).unwrap().view(),
         &p.tool.to_tool(mm),

@@ -5,11 +5,12 @@ use serde::Serialize;
 
 use super::failed;
 use crate::design::target_spec::{BeyondLimit, TargetSpec};
-use crate::design::{arrange, deconvolve, integrate, recenter, sample, target};
+use crate::design::{arrange, deconvolve, integrate, ramp_walls, recenter, sample, target};
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, Integrated};
 use crate::pipeline::context::{FileContents, FromTile, TileContext};
+use crate::pipeline::stages::machining::MilledRaster;
 use crate::project::model::{
     ArrangementDef, DeconvolutionDef, IntegrateMethodDef, SampleMethodDef, ToolDef, Units,
 };
@@ -415,6 +416,10 @@ pub struct IntegrateParams {
     /// Heights are fitted within it (mm).
     #[serde(flatten)]
     pub max_depth: Sourced<Option<f64>>,
+    /// With `tool_aware`: the as-milled raster the heights are chosen for
+    /// (`design::ramp_walls`); `None` for the tool-blind design.
+    #[serde(flatten)]
+    pub ramp: Option<MilledRaster>,
 }
 
 impl FromTile for IntegrateParams {
@@ -423,6 +428,7 @@ impl FromTile for IntegrateParams {
             facet_size_mm: cx.tile.facet_size_mm.clone(),
             method: cx.design_key("integration.method", |d| &d.integration.method),
             max_depth: cx.design_key("max_depth", |d| &d.max_depth),
+            ramp: cx.design().tool_aware.then(|| MilledRaster::from_tile(cx)),
         }
     }
 }
@@ -435,7 +441,8 @@ impl Stage for IntegrateStage {
     const NAME: &'static str = "integrate";
     // 2: heights fitted within max_depth (issue 12). 3: the FFT solve transforms only the
     // Hermitian half of the columns (issue 14): the same heights up to rounding (~1e-15).
-    const VERSION: u32 = 3;
+    // 4: tool-aware heights minimise the as-milled wall cost (issue 12, `ramp_walls`).
+    const VERSION: u32 = 4;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;
@@ -448,6 +455,9 @@ impl Stage for IntegrateStage {
             || integrate::integrate(&a.annealed.field, s, method),
             || integrate::integrate(&a.random, s, method),
         );
+        if let Some(raster) = &p.ramp {
+            facets = ramp_walls::ramp_heights(&facets, raster.step_mm());
+        }
         if let Some(max_depth) = *p.max_depth {
             integrate::fit_depth(&mut facets, max_depth).map_err(|e| StageError::Setting {
                 key: p.max_depth.key.clone(),

@@ -340,6 +340,14 @@ pub struct MilledParams {
     #[serde(flatten)]
     pub tool: Sourced<ToolDef>,
     #[serde(flatten)]
+    pub raster: MilledRaster,
+}
+
+/// The as-milled raster's spacing and the settings it comes from (the `milled` stage's
+/// raster, and the ramp width tool-aware integration designs its walls for).
+#[derive(Clone, Serialize)]
+pub struct MilledRaster {
+    #[serde(flatten)]
     pub units: Sourced<Units>,
     /// Raster step; 0 takes the coarser of the machine's two steps.
     #[serde(flatten)]
@@ -350,14 +358,34 @@ pub struct MilledParams {
     pub step_across: Sourced<f64>,
 }
 
-impl FromTile for MilledParams {
+impl MilledRaster {
+    /// The raster step, mm.
+    pub fn step_mm(&self) -> f64 {
+        let step = if *self.milled_step > 0.0 {
+            *self.milled_step
+        } else {
+            self.step_along.max(*self.step_across)
+        };
+        step * self.units.mm()
+    }
+}
+
+impl FromTile for MilledRaster {
     fn from_tile(cx: &TileContext) -> Self {
-        MilledParams {
-            tool: cx.tool(),
+        MilledRaster {
             units: cx.units(),
             milled_step: cx.design_key("simulation.milled_step", |d| &d.simulation.milled_step),
             step_along: cx.machine_key("step_along", |m| &m.step_along),
             step_across: cx.machine_key("step_across", |m| &m.step_across),
+        }
+    }
+}
+
+impl FromTile for MilledParams {
+    fn from_tile(cx: &TileContext) -> Self {
+        MilledParams {
+            tool: cx.tool(),
+            raster: MilledRaster::from_tile(cx),
         }
     }
 }
@@ -380,15 +408,13 @@ impl Stage for MilledStage {
     fn run(p: &MilledParams, i: &MilledIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         // The envelope sweeps the mapped lines in place: no copy of the points.
         let mapped = mapped_toolpath(i.dropcutter)?;
-        let step = if *p.milled_step > 0.0 {
-            *p.milled_step
-        } else {
-            p.step_along.max(*p.step_across)
-        };
-        let mm = p.units.mm();
-        let plan =
-            machining::milled::MilledPlan::new(&mapped.view(), &p.tool.to_tool(mm), step * mm)
-                .map_err(machining_failed)?;
+        let mm = p.raster.units.mm();
+        let plan = machining::milled::MilledPlan::new(
+            &mapped.view(),
+            &p.tool.to_tool(mm),
+            p.raster.step_mm(),
+        )
+        .map_err(machining_failed)?;
         let (heights, ()) = ctx.blob(|w| {
             let (mut bytes, mut done) = (Vec::new(), 0);
             plan.bands(MILLED_BAND_SAMPLES.div_ceil(plan.nx), |band| {

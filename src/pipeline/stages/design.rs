@@ -9,8 +9,7 @@ use crate::design::{arrange, deconvolve, integrate, ramp_walls, recenter, sample
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, Integrated};
-use crate::pipeline::context::{FileContents, FromTile, TileContext};
-use crate::pipeline::stages::machining::MilledRaster;
+use crate::pipeline::context::{FileContents, FromTile, MilledRaster, TileContext};
 use crate::project::model::{
     ArrangementDef, DeconvolutionDef, IntegrateMethodDef, SampleMethodDef, ToolDef, Units,
 };

@@ -9,7 +9,7 @@ use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::machining::{self, MachiningError};
 use crate::pipeline::artifacts::{mapped_toolpath, GcodeOut, MilledOut, SurfaceOut, ToolpathOut};
-use crate::pipeline::context::{FromTile, TileContext};
+use crate::pipeline::context::{FromTile, MilledRaster, TileContext};
 use crate::pipeline::stages::design::IntegrateStage;
 use crate::project::model::{
     DialectDef, DirectionDef, MillingDef, PassesDef, RoughingDef, StockDef, ToolDef, Units,
@@ -341,44 +341,6 @@ pub struct MilledParams {
     pub tool: Sourced<ToolDef>,
     #[serde(flatten)]
     pub raster: MilledRaster,
-}
-
-/// The as-milled raster's spacing and the settings it comes from (the `milled` stage's
-/// raster, and the ramp width tool-aware integration designs its walls for).
-#[derive(Clone, Serialize)]
-pub struct MilledRaster {
-    #[serde(flatten)]
-    pub units: Sourced<Units>,
-    /// Raster step; 0 takes the coarser of the machine's two steps.
-    #[serde(flatten)]
-    pub milled_step: Sourced<f64>,
-    #[serde(flatten)]
-    pub step_along: Sourced<f64>,
-    #[serde(flatten)]
-    pub step_across: Sourced<f64>,
-}
-
-impl MilledRaster {
-    /// The raster step, mm.
-    pub fn step_mm(&self) -> f64 {
-        let step = if *self.milled_step > 0.0 {
-            *self.milled_step
-        } else {
-            self.step_along.max(*self.step_across)
-        };
-        step * self.units.mm()
-    }
-}
-
-impl FromTile for MilledRaster {
-    fn from_tile(cx: &TileContext) -> Self {
-        MilledRaster {
-            units: cx.units(),
-            milled_step: cx.design_key("simulation.milled_step", |d| &d.simulation.milled_step),
-            step_along: cx.machine_key("step_along", |m| &m.step_along),
-            step_across: cx.machine_key("step_across", |m| &m.step_across),
-        }
-    }
 }
 
 impl FromTile for MilledParams {

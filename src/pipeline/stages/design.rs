@@ -5,11 +5,11 @@ use serde::Serialize;
 
 use super::failed;
 use crate::design::target_spec::{BeyondLimit, TargetSpec};
-use crate::design::{arrange, deconvolve, integrate, recenter, sample, target};
+use crate::design::{arrange, deconvolve, integrate, ramp_walls, recenter, sample, target};
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, Integrated};
-use crate::pipeline::context::{FileContents, FromTile, TileContext};
+use crate::pipeline::context::{FileContents, FromTile, MilledRaster, TileContext};
 use crate::project::model::{
     ArrangementDef, DeconvolutionDef, IntegrateMethodDef, SampleMethodDef, ToolDef, Units,
 };
@@ -426,6 +426,10 @@ pub struct IntegrateParams {
     /// Heights are fitted within it (mm).
     #[serde(flatten)]
     pub max_depth: Sourced<Option<f64>>,
+    /// With `tool_aware`: the as-milled raster the heights are chosen for
+    /// (`design::ramp_walls`); `None` for the tool-blind design.
+    #[serde(flatten)]
+    pub ramp: Option<MilledRaster>,
 }
 
 impl FromTile for IntegrateParams {
@@ -434,6 +438,7 @@ impl FromTile for IntegrateParams {
             facet_size_mm: cx.tile.facet_size_mm.clone(),
             method: cx.design_key("integration.method", |d| &d.integration.method),
             max_depth: cx.design_key("max_depth", |d| &d.max_depth),
+            ramp: cx.design().tool_aware.then(|| MilledRaster::from_tile(cx)),
         }
     }
 }
@@ -447,7 +452,8 @@ impl Stage for IntegrateStage {
     // 2: heights fitted within max_depth (issue 12). 3: the FFT solve transforms only the
     // Hermitian half of the columns (issue 14): the same heights up to rounding (~1e-15).
     // 4: max_depth is a constraint of the L1 solve, not a clamp after it (issue 12).
-    const VERSION: u32 = 4;
+    // 5: tool-aware heights minimise the as-milled wall cost (issue 12, `ramp_walls`).
+    const VERSION: u32 = 5;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;
@@ -460,6 +466,9 @@ impl Stage for IntegrateStage {
             || integrate::integrate(&a.annealed.field, s, method),
             || integrate::integrate(&a.random, s, method),
         );
+        if let Some(raster) = &p.ramp {
+            facets = ramp_walls::ramp_heights(&facets, raster.step_mm());
+        }
         if let Some(max_depth) = *p.max_depth {
             integrate::fit_depth(&mut facets, max_depth).map_err(|e| StageError::Setting {
                 key: p.max_depth.key.clone(),

@@ -9,7 +9,7 @@ use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::machining::{self, MachiningError};
 use crate::pipeline::artifacts::{mapped_toolpath, GcodeOut, MilledOut, SurfaceOut, ToolpathOut};
-use crate::pipeline::context::{FromTile, TileContext};
+use crate::pipeline::context::{FromTile, MilledRaster, TileContext};
 use crate::pipeline::stages::design::IntegrateStage;
 use crate::project::model::{
     DialectDef, DirectionDef, MillingDef, PassesDef, RoughingDef, StockDef, ToolDef, Units,
@@ -340,24 +340,14 @@ pub struct MilledParams {
     #[serde(flatten)]
     pub tool: Sourced<ToolDef>,
     #[serde(flatten)]
-    pub units: Sourced<Units>,
-    /// Raster step; 0 takes the coarser of the machine's two steps.
-    #[serde(flatten)]
-    pub milled_step: Sourced<f64>,
-    #[serde(flatten)]
-    pub step_along: Sourced<f64>,
-    #[serde(flatten)]
-    pub step_across: Sourced<f64>,
+    pub raster: MilledRaster,
 }
 
 impl FromTile for MilledParams {
     fn from_tile(cx: &TileContext) -> Self {
         MilledParams {
             tool: cx.tool(),
-            units: cx.units(),
-            milled_step: cx.design_key("simulation.milled_step", |d| &d.simulation.milled_step),
-            step_along: cx.machine_key("step_along", |m| &m.step_along),
-            step_across: cx.machine_key("step_across", |m| &m.step_across),
+            raster: MilledRaster::from_tile(cx),
         }
     }
 }
@@ -380,15 +370,13 @@ impl Stage for MilledStage {
     fn run(p: &MilledParams, i: &MilledIn, ctx: &StageCtx) -> Result<Self::Output, StageError> {
         // The envelope sweeps the mapped lines in place: no copy of the points.
         let mapped = mapped_toolpath(i.dropcutter)?;
-        let step = if *p.milled_step > 0.0 {
-            *p.milled_step
-        } else {
-            p.step_along.max(*p.step_across)
-        };
-        let mm = p.units.mm();
-        let plan =
-            machining::milled::MilledPlan::new(&mapped.view(), &p.tool.to_tool(mm), step * mm)
-                .map_err(machining_failed)?;
+        let mm = p.raster.units.mm();
+        let plan = machining::milled::MilledPlan::new(
+            &mapped.view(),
+            &p.tool.to_tool(mm),
+            p.raster.step_mm(),
+        )
+        .map_err(machining_failed)?;
         let (heights, ()) = ctx.blob(|w| {
             let (mut bytes, mut done) = (Vec::new(), 0);
             plan.bands(MILLED_BAND_SAMPLES.div_ceil(plan.nx), |band| {

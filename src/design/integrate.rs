@@ -226,42 +226,84 @@ pub(crate) fn abs_linear_integral(a: f64, b: f64) -> f64 {
 /// step (preconditioned CG, warm-started) therefore does not increase A_v.
 fn l1_heights(field: &SlopeField, outer: usize) -> Vec<f64> {
     let (w, h) = (field.w, field.h);
-    let n = w * h;
     let (gx, gy) = edge_targets(field);
-    // Cross-edge slope differences b (the linear part of Δz along each edge).
-    let mut bx = vec![0.0; n];
-    let mut by = vec![0.0; n];
+    let (mut wx, mut wy) = (vec![0.0; w * h], vec![0.0; w * h]);
+    descend(
+        least_squares(field),
+        outer,
+        |z| edge_l1_cost(field, z),
+        |z| {
+            reweight_edges(field, z, &gx, &gy, &mut wx, &mut wy, |m| 1.0 / (2.0 * m));
+            weighted_cg(z, &wx, &wy, &gx, &gy, w, h, 200)
+        },
+    )
+}
+
+/// A_v times the facet count (facet units): Σ over every edge of ∫|Δz| along it, exactly
+/// as `surface_metrics` measures it. The cost the L1 solves (free and depth-bounded)
+/// descend on.
+pub(super) fn edge_l1_cost(field: &SlopeField, z: &[f64]) -> f64 {
+    let (w, h) = (field.w, field.h);
+    let (gx, gy) = edge_targets(field);
+    let mut s = 0.0;
     for y in 0..h {
+        let up_row = if y + 1 == h { 0 } else { (y + 1) * w };
         for x in 0..w {
             let i = y * w + x;
-            bx[i] = field.q[y * w + (x + 1) % w] - field.q[i];
-            by[i] = field.p[((y + 1) % h) * w + x] - field.p[i];
+            let r = if x + 1 == w { y * w } else { i + 1 };
+            let u = up_row + x;
+            s += abs_linear_integral(z[r] - z[i] - gx[i], field.q[r] - field.q[i]);
+            s += abs_linear_integral(z[u] - z[i] - gy[i], field.p[u] - field.p[i]);
         }
     }
-    let mut z = least_squares(field);
-    let right = |i: usize| (i / w) * w + (i % w + 1) % w;
-    let up = |i: usize| (i + w) % n;
-    let cost = |z: &[f64]| -> f64 {
-        let mut s = 0.0;
-        for i in 0..n {
-            s += abs_linear_integral(z[right(i)] - z[i] - gx[i], bx[i]);
-            s += abs_linear_integral(z[up(i)] - z[i] - gy[i], by[i]);
-        }
-        s
-    };
+    s
+}
+
+/// The weights of every edge's majorising quadratic at heights `z`: `wx[i]` (edge i → right)
+/// and `wy[i]` (i → up) are `weight(m)` with m the edge's jump size, the larger of its
+/// midpoint mismatch and half its change along the edge, floored at 1e-6 (a jump below it
+/// weighs as if it were that tall). L1 takes 1/(2m); `ramp_walls` φ'(m)/(2m).
+pub(super) fn reweight_edges(
+    field: &SlopeField,
+    z: &[f64],
+    gx: &[f64],
+    gy: &[f64],
+    wx: &mut [f64],
+    wy: &mut [f64],
+    weight: impl Fn(f64) -> f64,
+) {
+    const FLOOR: f64 = 1e-6;
+    let (w, n) = (field.w, field.w * field.h);
+    for i in 0..n {
+        let r = if (i + 1) % w == 0 { i + 1 - w } else { i + 1 };
+        let u = if i + w >= n { i + w - n } else { i + w };
+        let mx = (z[r] - z[i] - gx[i])
+            .abs()
+            .max(0.5 * (field.q[r] - field.q[i]).abs())
+            .max(FLOOR);
+        let my = (z[u] - z[i] - gy[i])
+            .abs()
+            .max(0.5 * (field.p[u] - field.p[i]).abs())
+            .max(FLOOR);
+        wx[i] = weight(mx);
+        wy[i] = weight(my);
+    }
+}
+
+/// Majorise–minimise driver of the L1 solves: from `z`, at most `outer` times take
+/// `step` (reweight, then lower the weighted least squares) and keep the best heights by
+/// `cost`; stop at the first step that does not lower it, or lowers it by less than 1e-9
+/// relative.
+pub(super) fn descend(
+    mut z: Vec<f64>,
+    outer: usize,
+    cost: impl Fn(&[f64]) -> f64,
+    mut step: impl FnMut(&[f64]) -> Vec<f64>,
+) -> Vec<f64> {
     let mut best = cost(&z);
     let mut best_z = z.clone();
-    let floor = 1e-6;
-    let mut wx = vec![0.0; n];
-    let mut wy = vec![0.0; n];
     for _ in 0..outer {
-        for i in 0..n {
-            let ax = z[right(i)] - z[i] - gx[i];
-            let ay = z[up(i)] - z[i] - gy[i];
-            wx[i] = 1.0 / (2.0 * ax.abs().max(0.5 * bx[i].abs()).max(floor));
-            wy[i] = 1.0 / (2.0 * ay.abs().max(0.5 * by[i].abs()).max(floor));
-        }
-        z = weighted_cg(&z, &wx, &wy, &gx, &gy, w, h, 200);
+        z = step(&z);
         let c = cost(&z);
         if c < best {
             let gain = best - c;

@@ -19,7 +19,7 @@
 //! 1.671° with L1 heights, 1.323° with these; at a raster of half the machine step
 //! 2.442° and 2.132°. The wall area A_v grows (0.042 → 0.049): the price of fewer walls.
 
-use super::integrate::{edge_targets, weighted_cg};
+use super::integrate::{edge_targets, reweight_edges, weighted_cg};
 use crate::types::{FacetField, SlopeField};
 
 /// φ(x) = d·atan(|x|/d): the as-milled cost of a jump x rendered as a ramp d wide.
@@ -101,26 +101,12 @@ pub fn ramp_heights(facets: &FacetField, ramp_mm: f64) -> FacetField {
     let mut z: Vec<f64> = facets.z_mm.iter().map(|v| v / s).collect();
     let mut best = ramp_area(&z, p, q, w, d);
     let mut best_z = z.clone();
-    // The L1 solve's floor: a jump below it weighs as if it were that tall.
-    let floor = 1e-6;
     let (mut wx, mut wy) = (vec![0.0; n], vec![0.0; n]);
     for _ in 0..ROUNDS {
-        for i in 0..n {
-            let (r, u) = neighbours(i, w, n);
-            // As in the L1 solve, the jump's size is the larger of its midpoint value and
-            // half its change along the edge.
-            let mx = (z[r] - z[i] - gx[i])
-                .abs()
-                .max(0.5 * (q[r] - q[i]).abs())
-                .max(floor);
-            let my = (z[u] - z[i] - gy[i])
-                .abs()
-                .max(0.5 * (p[u] - p[i]).abs())
-                .max(floor);
-            // φ'(m)/(2m) with φ'(m) = 1/(1 + (m/d)²).
-            wx[i] = 1.0 / (2.0 * mx * (1.0 + (mx / d).powi(2)));
-            wy[i] = 1.0 / (2.0 * my * (1.0 + (my / d).powi(2)));
-        }
+        // φ'(m)/(2m) with φ'(m) = 1/(1 + (m/d)²), m the jump size as the L1 solve takes it.
+        reweight_edges(&field, &z, &gx, &gy, &mut wx, &mut wy, |m| {
+            1.0 / (2.0 * m * (1.0 + (m / d).powi(2)))
+        });
         z = weighted_cg(&z, &wx, &wy, &gx, &gy, w, h, 200);
         let c = ramp_area(&z, p, q, w, d);
         if c < best && c.is_finite() {

@@ -14,7 +14,7 @@
 //! ever lower A_v from a point inside the band, so the constrained answer is never worse
 //! than the clamp.
 
-use super::{abs_linear_integral, edge_targets};
+use super::{descend, edge_l1_cost, edge_targets, reweight_edges};
 use crate::types::{FacetField, SlopeField};
 
 /// Why facet heights cannot fit within a depth.
@@ -62,7 +62,7 @@ pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, Dep
     let hi: Vec<f64> = reach.iter().map(|r| (depth - r) / s).collect();
     let start: Vec<f64> = clamped.iter().map(|z| z / s).collect();
     let constrained = boxed_l1_heights(&field, &start, &lo, &hi, 60, 400);
-    let z = if edge_cost(&field, &constrained) < edge_cost(&field, &start) {
+    let z = if edge_l1_cost(&field, &constrained) < edge_l1_cost(&field, &start) {
         constrained
     } else {
         start
@@ -111,25 +111,6 @@ fn clamp_into_band(z_mm: &[f64], reach: &[f64], depth: f64) -> Vec<f64> {
         .collect()
 }
 
-/// A_v times the facet count (facet units): Σ over every edge of ∫|Δz| along it, exactly
-/// as `surface_metrics` measures it.
-fn edge_cost(field: &SlopeField, z: &[f64]) -> f64 {
-    let (w, h) = (field.w, field.h);
-    let (gx, gy) = edge_targets(field);
-    let mut s = 0.0;
-    for y in 0..h {
-        let up_row = if y + 1 == h { 0 } else { (y + 1) * w };
-        for x in 0..w {
-            let i = y * w + x;
-            let r = if x + 1 == w { y * w } else { i + 1 };
-            let u = up_row + x;
-            s += abs_linear_integral(z[r] - z[i] - gx[i], field.q[r] - field.q[i]);
-            s += abs_linear_integral(z[u] - z[i] - gy[i], field.p[u] - field.p[i]);
-        }
-    }
-    s
-}
-
 /// The L1 (A_v) heights with every centre inside `[lo_i, hi_i]`, from the feasible `start`
 /// (facet units). Majorise–minimise as `l1_heights`: at the current heights each edge's
 /// cost is bounded above by a quadratic that touches it there, and the weighted
@@ -149,7 +130,7 @@ pub(crate) fn boxed_l1_heights(
     let (w, h) = (field.w, field.h);
     let n = w * h;
     let (gx, gy) = edge_targets(field);
-    let mut z: Vec<f64> = (0..n).map(|i| start[i].clamp(lo[i], hi[i])).collect();
+    let z: Vec<f64> = (0..n).map(|i| start[i].clamp(lo[i], hi[i])).collect();
     let right = |i: usize| if i % w + 1 == w { i + 1 - w } else { i + 1 };
     let left = |i: usize| {
         if i.is_multiple_of(w) {
@@ -160,52 +141,36 @@ pub(crate) fn boxed_l1_heights(
     };
     let up = |i: usize| if i + w >= n { i + w - n } else { i + w };
     let down = |i: usize| if i < w { i + n - w } else { i - w };
-    // Cross-edge slope differences b (the linear part of Δz along each edge).
-    let bx: Vec<f64> = (0..n).map(|i| field.q[right(i)] - field.q[i]).collect();
-    let by: Vec<f64> = (0..n).map(|i| field.p[up(i)] - field.p[i]).collect();
-    let floor = 1e-6;
     let (mut wx, mut wy) = (vec![0.0; n], vec![0.0; n]);
-    let mut best = edge_cost(field, &z);
-    let mut best_z = z.clone();
-    for _ in 0..outer {
-        for i in 0..n {
-            let ax = z[right(i)] - z[i] - gx[i];
-            let ay = z[up(i)] - z[i] - gy[i];
-            wx[i] = 1.0 / (2.0 * ax.abs().max(0.5 * bx[i].abs()).max(floor));
-            wy[i] = 1.0 / (2.0 * ay.abs().max(0.5 * by[i].abs()).max(floor));
-        }
-        for _ in 0..sweeps {
-            let mut moved = 0.0f64;
-            for i in 0..n {
-                let (r, l, u, d) = (right(i), left(i), up(i), down(i));
-                // Edges i→r, l→i, i→u, d→i: each wants z_head − z_tail = g.
-                let num = wx[i] * (z[r] - gx[i])
-                    + wx[l] * (z[l] + gx[l])
-                    + wy[i] * (z[u] - gy[i])
-                    + wy[d] * (z[d] + gy[d]);
-                let den = wx[i] + wx[l] + wy[i] + wy[d];
-                let target = num / den;
-                let new = (z[i] + OMEGA * (target - z[i])).clamp(lo[i], hi[i]);
-                moved = moved.max((new - z[i]).abs());
-                z[i] = new;
+    descend(
+        z,
+        outer,
+        |z| edge_l1_cost(field, z),
+        |z| {
+            reweight_edges(field, z, &gx, &gy, &mut wx, &mut wy, |m| 1.0 / (2.0 * m));
+            let mut z = z.to_vec();
+            for _ in 0..sweeps {
+                let mut moved = 0.0f64;
+                for i in 0..n {
+                    let (r, l, u, d) = (right(i), left(i), up(i), down(i));
+                    // Edges i→r, l→i, i→u, d→i: each wants z_head − z_tail = g.
+                    let num = wx[i] * (z[r] - gx[i])
+                        + wx[l] * (z[l] + gx[l])
+                        + wy[i] * (z[u] - gy[i])
+                        + wy[d] * (z[d] + gy[d]);
+                    let den = wx[i] + wx[l] + wy[i] + wy[d];
+                    let target = num / den;
+                    let new = (z[i] + OMEGA * (target - z[i])).clamp(lo[i], hi[i]);
+                    moved = moved.max((new - z[i]).abs());
+                    z[i] = new;
+                }
+                if moved < 1e-10 {
+                    break;
+                }
             }
-            if moved < 1e-10 {
-                break;
-            }
-        }
-        let c = edge_cost(field, &z);
-        if c < best {
-            let gain = best - c;
-            best = c;
-            best_z.clone_from(&z);
-            if gain < 1e-9 * best.max(1e-300) {
-                break;
-            }
-        } else {
-            break;
-        }
-    }
-    best_z
+            z
+        },
+    )
 }
 
 #[cfg(test)]
@@ -376,7 +341,7 @@ mod tests {
             for i in 0..n {
                 assert!(ours[i] >= lo[i] && ours[i] <= hi[i]);
             }
-            let ours_cost = edge_cost(&field, &ours);
+            let ours_cost = edge_l1_cost(&field, &ours);
             // Exhaustive: 11⁶ points on the box, then rounds of 7⁶ around the best, each
             // over ±2 of the previous round's steps.
             let mut centre: Vec<f64> = (0..n).map(|i| 0.5 * (lo[i] + hi[i])).collect();
@@ -391,7 +356,7 @@ mod tests {
                         let t = digits[i] as f64 / (m - 1) as f64;
                         z[i] = (centre[i] - half[i] + 2.0 * half[i] * t).clamp(lo[i], hi[i]);
                     }
-                    let cost = edge_cost(&field, &z);
+                    let cost = edge_l1_cost(&field, &z);
                     if cost < best {
                         best = cost;
                         best_z.clone_from(&z);
@@ -413,7 +378,7 @@ mod tests {
                 ours_cost <= best + 1e-6,
                 "seed {seed}: ours {ours_cost} vs exhaustive {best}"
             );
-            let clamp_cost = edge_cost(&field, &start);
+            let clamp_cost = edge_l1_cost(&field, &start);
             assert!(ours_cost <= clamp_cost + 1e-12);
             if ours_cost < clamp_cost - 1e-6 {
                 strictly_better += 1;

@@ -115,7 +115,7 @@ fn tile_files(
         label: t,
     };
     let designed = super::design(&w)?;
-    let reference = &designed.reference;
+    let reference = &designed.front.reference;
     let kept = &designed.compensated.best;
     let (integrate, milled) = (&kept.integrate, &kept.milled);
     let traced = Wire {

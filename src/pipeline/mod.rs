@@ -200,21 +200,26 @@ fn tile_context<'a>(project: &'a Project, tile: &'a Tile) -> Result<TileContext<
     })
 }
 
-/// A tile's design up to the iteration the compensation loop keeps: what the build's
-/// outputs and `glint export-sim` both start from.
-struct Designed {
+/// A tile's design before any arrangement: what both the tile's own chain and the
+/// comparison's tool-blind chain start from.
+struct Front {
     target: Artifact<TargetStage>,
     deconvolve: Artifact<DeconvolveStage>,
     recenter: Artifact<RecenterStage>,
     reference: Artifact<ReferenceStage>,
     /// The recentred MFD's samples (the tool-blind comparison's, and iteration 0's).
     first_sample: Artifact<SampleStage>,
+}
+
+/// A tile's design up to the iteration the compensation loop keeps: what the build's
+/// outputs and `glint export-sim` both start from.
+struct Designed {
+    front: Front,
     compensated: compensation_loop::Compensated,
 }
 
-/// Target → … → samples, then arrange → … → simulate-milled, compensated for the tool
-/// when the tile is tool-aware.
-fn design(w: &Wire) -> Result<Designed, TileFailure> {
+/// Target → deconvolve → recenter → reference, and the first samples.
+fn front(w: &Wire) -> Result<Front, TileFailure> {
     let target = w.eval::<TargetStage>(())?;
     let deconvolve = w.eval::<DeconvolveStage>(DeconvolveIn { target: &target })?;
     let recenter = w.eval::<RecenterStage>(RecenterIn {
@@ -228,23 +233,42 @@ fn design(w: &Wire) -> Result<Designed, TileFailure> {
     let first_sample = w.eval::<SampleStage>(SampleIn {
         recenter: &recenter,
     })?;
+    Ok(Front {
+        target,
+        deconvolve,
+        recenter,
+        reference,
+        first_sample,
+    })
+}
+
+/// From the front: arrange → … → simulate-milled, compensated for the tool when the tile
+/// is tool-aware.
+fn compensated(w: &Wire, f: &Front) -> Result<compensation_loop::Compensated, TileFailure> {
     let d = w.cx.design();
     let iterations = if d.tool_aware {
         d.compensation.iterations
     } else {
         0
     };
-    let compensated =
-        compensation_loop::design_loop(w, &recenter, &first_sample, &reference, iterations)?;
-    Ok(Designed {
-        target,
-        deconvolve,
-        recenter,
-        reference,
-        first_sample,
-        compensated,
-    })
+    compensation_loop::design_loop(w, &f.recenter, &f.first_sample, &f.reference, iterations)
 }
+
+/// Target → … → samples, then arrange → … → simulate-milled, compensated for the tool
+/// when the tile is tool-aware.
+fn design(w: &Wire) -> Result<Designed, TileFailure> {
+    let front = front(w)?;
+    let compensated = compensated(w, &front)?;
+    Ok(Designed { front, compensated })
+}
+
+/// Tiles up to this many facets design their own chain and the tool-blind comparison's
+/// side by side: each chain's stages leave part of the second core idle (the arrangement's
+/// restarts, the simulations' reductions), and the spiral's tool-aware build is three
+/// chains' work against the tool-blind build's one (issue 12 asks for at most 3× its
+/// time). A larger tile runs them one after the other, so its peak memory stays one
+/// chain's (issue 14: a 300×300 tile within 2 GiB).
+const SIDE_BY_SIDE_FACETS: usize = 100 * 100;
 
 /// Build every stage of the tile `cx` describes.
 pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, TileFailure> {
@@ -254,15 +278,67 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         cx,
         label: t,
     };
-    let Designed {
+    let f = front(&w)?;
+    let d = cx.design();
+    // The tile's own chain: the compensation loop, then what its outputs need of it.
+    let own = || -> Result<_, TileFailure> {
+        let compensated = compensated(&w, &f)?;
+        let best = &compensated.best;
+        let (surface, preview) = rayon::join(
+            || {
+                w.eval::<SurfaceStage>(SurfaceIn {
+                    integrate: &best.integrate,
+                })
+            },
+            || {
+                w.eval::<PreviewStage>(PreviewIn {
+                    integrate: &best.integrate,
+                    milled: &best.milled,
+                })
+            },
+        );
+        let (surface, preview) = (surface?, preview?);
+        let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
+            target: &f.target,
+            deconvolve: &f.deconvolve,
+            recenter: &f.recenter,
+            sample: best.sample.as_ref().unwrap_or(&f.first_sample),
+            simulate: &best.simulate,
+            simulate_milled: &best.simulate_milled,
+        })?;
+        Ok((compensated, surface, preview, w1_to_target))
+    };
+    // The comparison's tool-blind chain, from the first samples.
+    let blind_label = format!("{t}~tool-blind");
+    let blind = || -> Result<Option<Variant>, TileFailure> {
+        if !d.tool_aware {
+            return Ok(None);
+        }
+        let wb = Wire {
+            engine,
+            cx,
+            label: &blind_label,
+        };
+        let design = (&f.target, &f.deconvolve, &f.recenter, &f.first_sample);
+        tool_blind_chain(&wb, design, &f.reference).map(Some)
+    };
+    let [w_facets, h_facets] = *cx.tile.facets;
+    // Either way a failure of the tile's own chain is the one reported.
+    let (own, blind) = if d.tool_aware && w_facets * h_facets <= SIDE_BY_SIDE_FACETS {
+        let (own, blind) = rayon::join(own, blind);
+        (own?, blind?)
+    } else {
+        let own = own()?;
+        (own, blind()?)
+    };
+    let (compensated, surface, preview, w1_to_target) = own;
+    let Front {
         target,
         deconvolve,
         recenter,
         reference,
         first_sample,
-        compensated,
-    } = design(&w)?;
-    let d = cx.design();
+    } = f;
     let compensation_loop::Iteration {
         sample: compensated_sample,
         arrange,
@@ -273,44 +349,7 @@ pub fn build_tile_in(engine: &Engine, cx: &TileContext) -> Result<TileProducts, 
         simulate,
         simulate_milled,
     } = compensated.best;
-    let (surface, preview) = rayon::join(
-        || {
-            w.eval::<SurfaceStage>(SurfaceIn {
-                integrate: &integrate,
-            })
-        },
-        || {
-            w.eval::<PreviewStage>(PreviewIn {
-                integrate: &integrate,
-                milled: &milled,
-            })
-        },
-    );
-    let (surface, preview) = (surface?, preview?);
     let sample = compensated_sample.as_ref().unwrap_or(&first_sample);
-    let w1_to_target = w.eval::<W1ToTargetStage>(W1ToTargetIn {
-        target: &target,
-        deconvolve: &deconvolve,
-        recenter: &recenter,
-        sample,
-        simulate: &simulate,
-        simulate_milled: &simulate_milled,
-    })?;
-
-    // The comparison's tool-blind chain, from the first samples (after the tile's own, so a
-    // failure is reported for the tile first).
-    let blind_label = format!("{t}~tool-blind");
-    let blind = if d.tool_aware {
-        let wb = Wire {
-            engine,
-            cx,
-            label: &blind_label,
-        };
-        let design = (&target, &deconvolve, &recenter, &first_sample);
-        Some(tool_blind_chain(&wb, design, &reference)?)
-    } else {
-        None
-    };
     let tool_blind = w.eval::<ToolBlindStage>(match &blind {
         Some(b) => ToolBlindIn {
             arrange: &b.arrange,

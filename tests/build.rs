@@ -497,12 +497,23 @@ fn unsafe_machine_settings_fail_the_tile_and_write_no_gcode() {
         );
         let r = build_json(&p, &[], &[]);
         assert_eq!(r.code, 1, "{to}: {}", r.stdout);
-        let failed = r
+        // The tool-blind comparison's chain runs beside the tile's own and fails as well,
+        // in either order; the tile's own failure is the one that must name the limit.
+        let failures: Vec<_> = r
             .events
             .iter()
-            .find(|e| e["reason"] == "stage-failed")
-            .expect("stage-failed");
-        assert_eq!(failed["tile"], "spiral");
+            .filter(|e| e["reason"] == "stage-failed")
+            .collect();
+        assert!(
+            failures
+                .iter()
+                .all(|e| e["tile"] == "spiral" || e["tile"] == "spiral~tool-blind"),
+            "{to}: {failures:?}"
+        );
+        let failed = failures
+            .iter()
+            .find(|e| e["tile"] == "spiral")
+            .expect("the tile's own stage-failed");
         let msg = failed["message"].as_str().unwrap();
         assert!(
             msg.contains(limit),

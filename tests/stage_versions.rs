@@ -124,7 +124,13 @@ fn no_stage_changes_its_output_without_a_version_bump() {
             let e = r
                 .events
                 .iter()
-                .find(|e| e["reason"] == "stage" && e["stage"] == node.name)
+                // The tile's own chain: the tool-blind comparison's runs beside it and
+                // reports the same stages, in either order.
+                .find(|e| {
+                    e["reason"] == "stage"
+                        && e["stage"] == node.name
+                        && !e["tile"].as_str().unwrap_or("").contains('~')
+                })
                 .unwrap_or_else(|| panic!("no event for stage `{}`", node.name));
             Row {
                 stage: node.name.to_string(),

@@ -96,7 +96,8 @@ impl MaterialDef {
     }
 }
 
-/// Default weight of the tool term. Measured on the spiral (issue 12): 0.01 barely moves the
+/// Default weight of the tool term. Measured on the spiral (issue 12, at the schedule of
+/// arrange version 8, 1/0.7× as hot as today's): 0.01 barely moves the
 /// as-milled figures, 0.3 gives A_v 0.042 with V 269 and the lowest as-milled central
 /// excess, 1.0 lowers A_v further (0.033) but raises V to 365.
 pub const DEFAULT_W_TOOL: f64 = 0.3;

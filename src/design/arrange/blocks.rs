@@ -44,17 +44,20 @@
 //! - The tool on small facets. On 0.254 mm facets the tip's V strip is 4× a facet's share
 //!   and the mis-cut width is 90 % of E (75 % at 1.016 mm): the blocks have 4.5 % more
 //!   valleys than priced as on 1.016 mm facets, for 1.4 % less mis-cut width.
-//! - The temperature. At the schedule's temperatures the blocks had A_v 0.0391, 0.1617
-//!   valleys per edge and 0.0141 mis-cut per edge; at 0.8× 0.0400, 0.1497, 0.0141; at
-//!   [`BLOCK_TEMPERATURE`] = 0.7× 0.0390, 0.1440, 0.0140, E within 0.2 % (its closure term
-//!   I 10 % higher): a colder anneal repairs the closure with fewer breaks of the dome's
-//!   order, a hotter one breaks more (2×: 0.198). More restarts lower E and raise the
-//!   valleys (6 restarts: 0.1638), so the extra time is not spent on them.
+//! - The temperature. At the schedule's first temperatures (t_start 0.01, t_end 0.002) the
+//!   blocks had A_v 0.0391, 0.1617 valleys per edge and 0.0141 mis-cut per edge; at 0.8×
+//!   0.0400, 0.1497, 0.0141; at 0.7× 0.0390, 0.1440, 0.0140, E within 0.2 % (its closure
+//!   term I 10 % higher): a colder anneal repairs the closure with fewer breaks of the
+//!   dome's order, a hotter one breaks more (2×: 0.198). More restarts lower E and raise the
+//!   valleys (6 restarts: 0.1638), so the extra time is not spent on them. Blocks annealed
+//!   at 0.7× of those temperatures from arrange version 7.
 //!
-//! Tiles arranged whole (up to 59 facets a side, every shipped example) keep the tuned
-//! schedule. (The spiral's 30×30 tile at 0.7× measured A_v 0.0346 and 0.1228 valleys per
-//! edge at a lower E: the whole-tile schedule may be too hot as well, but changing it moves
-//! every shipped design.)
+//! The whole-tile schedule was too hot as well: the spiral's 30×30 tile at 0.7× measured
+//! A_v 0.0346 and 0.1228 valleys per edge at a lower E, and as built (issue 12, tool-aware,
+//! seed 2009) as-milled W1 1.212° against 1.323°, A_v 0.0402 with V 221 against 0.0494 with
+//! 269; with `max_depth = 2.0` 1.337° against 1.711°. So from arrange version 9 the default
+//! schedule itself is 0.7× as hot, and blocks anneal at it unchanged (the same temperatures
+//! as before for them).
 
 use super::energy::{energies, Weights};
 use super::{anneal, random_arrangement, Annealed, Schedule};
@@ -67,9 +70,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 pub(super) const BLOCK_SIDE: usize = 30;
 /// Sweeps per block = the schedule's sweeps / this (3,500 by default).
 const BLOCK_SWEEP_DIVISOR: u32 = 2;
-/// A block anneals at this fraction of the schedule's temperatures (module doc: on 0.254 mm
-/// facets it keeps more of the dome's order, for the same energy and mis-cut width).
-const BLOCK_TEMPERATURE: f64 = 0.7;
 
 /// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
 /// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the
@@ -171,8 +171,6 @@ pub(super) fn anneal_blocks(
     let shares = deal(&base, &cap);
     let block_schedule = Schedule {
         sweeps: (schedule.sweeps / BLOCK_SWEEP_DIVISOR).max(1),
-        t_start: schedule.t_start * BLOCK_TEMPERATURE,
-        t_end: schedule.t_end * BLOCK_TEMPERATURE,
         domes: 1,
         ..*schedule
     };
@@ -411,9 +409,7 @@ mod tests {
         let fresh = env("GLINT_VEDGE_FRESH", "0") == "1";
         let wts = def.tool_aware_weights(&tool, mm);
         let judge = def.tool_aware_weights(&tool, 0.254);
-        let tscale: f64 = env("GLINT_VEDGE_TSCALE", &BLOCK_TEMPERATURE.to_string())
-            .parse()
-            .unwrap();
+        let tscale: f64 = env("GLINT_VEDGE_TSCALE", "1").parse().unwrap();
         let base = random_arrangement(&s, 300, 300, 2009);
         let shares = deal(&base, &[900; 100]);
         let sc = Schedule {

@@ -76,8 +76,8 @@ impl Default for Schedule {
     fn default() -> Self {
         Schedule {
             sweeps: 7_000,
-            t_start: 0.01,
-            t_end: 0.002,
+            t_start: 0.007,
+            t_end: 0.0014,
             restarts: 2,
             polish: true,
             neighbour_bias: 0.5,

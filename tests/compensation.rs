@@ -1,6 +1,6 @@
 //! Issue 12, item 2: the compensation loop. It keeps the iteration whose as-milled exact W1
-//! to the reference is lowest among those whose designed A_v and valley count stay within
-//! 3 % of iteration 0's (issue 14), runs every step as a keyed stage (a second build is all
+//! to the reference is lowest among those whose designed A_v stays within 3 % of iteration
+//! 0's (issues 12, 14), runs every step as a keyed stage (a second build is all
 //! fresh) and is deterministic (a cold build elsewhere, on one thread, gives the same bytes).
 
 mod common;
@@ -36,18 +36,10 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
         .iter()
         .map(|s| s["w1_exact_deg"].as_f64().unwrap())
         .collect();
-    // An iteration may be kept only if its designed A_v and valley count are within 3 % of
-    // iteration 0's; the kept one is the lowest W1 of those.
-    let design = |k: usize| {
-        (
-            steps[k]["A_v"].as_f64().unwrap(),
-            steps[k]["V_count"].as_f64().unwrap(),
-        )
-    };
-    let keeps = |k: usize| {
-        let ((a, v), (a0, v0)) = (design(k), design(0));
-        a <= a0 * 1.03 && v <= v0 * 1.03
-    };
+    // An iteration may be kept only if its designed A_v is within 3 % of iteration 0's;
+    // the kept one is the lowest W1 of those.
+    let a_v = |k: usize| steps[k]["A_v"].as_f64().unwrap();
+    let keeps = |k: usize| a_v(k) <= a_v(0) * 1.03;
     let chosen = c["chosen"].as_u64().unwrap() as usize;
     assert!(keeps(chosen), "{c}");
     assert!((0..=run).all(|k| !keeps(k) || w1[k] >= w1[chosen]), "{c}");

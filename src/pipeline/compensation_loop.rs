@@ -12,11 +12,11 @@
 //! An iteration the loop only measures needs no G-code and no simulation of its designed
 //! surface: `toolpath` and `simulate` run once, for the iteration it keeps.
 //!
-//! An iteration improves only if its designed surface keeps iteration 0's quality per
-//! facet too ([`improves`]): a corrected MFD can be wider or bumpier than the
-//! recentred one, and on small facets (0.254 mm, where the tool blurs most) its
-//! arrangement had more valleys and wall area, which the as-milled W1 alone does not see
-//! (issue 14: +5 % valleys per edge at 300×300 for a better W1).
+//! An iteration improves only if its designed surface keeps iteration 0's wall area too
+//! ([`improves`]): a corrected MFD can be wider or bumpier than the recentred one, and on
+//! small facets (0.254 mm, where the tool blurs most) its arrangement had more wall area,
+//! which the as-milled W1 alone does not see (issue 14: A_v +14 % at 300×300 for a better
+//! W1).
 
 use super::{FromTile, TileFailure, Wire};
 use crate::engine::Artifact;
@@ -161,20 +161,23 @@ fn figures(w: &Wire, it: &Measured) -> Result<Option<rm::CompensationStep>, Tile
     }))
 }
 
-/// How much more wall area (A_v) or valleys (V_count) than iteration 0's a kept
-/// iteration's designed surface may have, relative. A 30×30 tile's few hundred valleys
-/// move by a few between samplings: `brushed` keeps its iteration 1 (V_count +1.9 %, A_v
-/// −12 %, as-milled W1 −22 %), the 300×300 spiral of `glint bench scale` does not (A_v
-/// +14 %, valleys per edge +5 %).
+/// How much more wall area (A_v) than iteration 0's a kept iteration's designed surface
+/// may have, relative. `brushed` keeps its iteration 1 (A_v −12 %, as-milled W1 −22 %),
+/// the 300×300 spiral of `glint bench scale` does not (A_v +14 %).
+///
+/// The valley count is not held to iteration 0's (it was, to 3 %, before issue 12's last
+/// step): a valley costs light through the tip's flat strip, which the as-milled W1 already
+/// sees, and a 30×30 tile's few hundred valleys move by several per cent between samplings.
+/// The spiral's iteration 1 (arrange version 9) has 230 valleys against 221 (+4.1 %), for
+/// as-milled W1 1.071° against 1.212° and A_v 0.0388 against 0.0402. The as-milled central
+/// excess is no guard either: at the spiral's 200,000 rays its noise is about 1e-4
+/// (√(0.0021/200000)), the size of the difference between iterations (0.00138 and 0.00148).
 const DESIGN_TOLERANCE: f64 = 0.03;
 
-/// Whether `next` improves on the best as-milled W1 so far while its designed A_v and
-/// valley count stay within [`DESIGN_TOLERANCE`] of `start`'s (iteration 0's).
+/// Whether `next` improves on the best as-milled W1 so far while its designed A_v stays
+/// within [`DESIGN_TOLERANCE`] of `start`'s (iteration 0's).
 fn improves(next: &rm::CompensationStep, best_w1: f64, start: &rm::CompensationStep) -> bool {
-    let within = |x: f64, x0: f64| x <= x0 * (1.0 + DESIGN_TOLERANCE);
-    next.w1_exact_deg < best_w1
-        && within(next.a_v, start.a_v)
-        && within(next.v_count as f64, start.v_count as f64)
+    next.w1_exact_deg < best_w1 && next.a_v <= start.a_v * (1.0 + DESIGN_TOLERANCE)
 }
 
 /// Design from `first`, the recentred MFD's samples, and compensate up to `iterations`
@@ -198,8 +201,8 @@ pub(super) fn design_loop(
     };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
-        criterion: "as-milled w1_exact_deg to the reference, the designed A_v and V_count \
-                    within 3 % of iteration 0's"
+        criterion: "as-milled w1_exact_deg to the reference, the designed A_v within 3 % \
+                    of iteration 0's"
             .into(),
         iterations_run: 0,
         chosen: 0,

@@ -56,8 +56,13 @@
 //! A_v 0.0346 and 0.1228 valleys per edge at a lower E, and as built (issue 12, tool-aware,
 //! seed 2009) as-milled W1 1.212° against 1.323°, A_v 0.0402 with V 221 against 0.0494 with
 //! 269; with `max_depth = 2.0` 1.337° against 1.711°. So from arrange version 9 the default
-//! schedule itself is 0.7× as hot, and blocks anneal at it unchanged (the same temperatures
-//! as before for them).
+//! schedule itself is 0.7× as hot (t_start 0.007, t_end 0.0014). The 30×30 spiral then
+//! keeps 230 valleys (0.1278 per edge), and blocks at the old absolute temperatures would
+//! be 13 % above it (0.1440), so they stay at [`BLOCK_TEMPERATURE`] = 0.7× of the schedule,
+//! 0.49× of the first one. Measured with `vedge_harness` on 40 blocks, relative to the new
+//! schedule: 1× A_v 0.0390, 0.1440 valleys per edge, E 1.0454e-5; 0.7× 0.0379, 0.1305,
+//! 1.0494e-5; 0.5× 0.0376, 0.1195, 1.0538e-5; the mis-cut per edge 0.0140 at all three and
+//! the closure term I +10 % and +20 %.
 
 use super::energy::{energies, Weights};
 use super::{anneal, random_arrangement, Annealed, Schedule};
@@ -70,6 +75,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 pub(super) const BLOCK_SIDE: usize = 30;
 /// Sweeps per block = the schedule's sweeps / this (3,500 by default).
 const BLOCK_SWEEP_DIVISOR: u32 = 2;
+/// A block anneals at this fraction of the schedule's temperatures (module doc: on 0.254 mm
+/// facets it keeps more of the dome's order, for the same mis-cut width).
+const BLOCK_TEMPERATURE: f64 = 0.7;
 
 /// Blocks per side (x, y) for a w×h tile, or `None` when the tile is arranged whole: only
 /// tiles at least two blocks in area are cut, so every tile up to 59 facets a side (all the
@@ -171,6 +179,8 @@ pub(super) fn anneal_blocks(
     let shares = deal(&base, &cap);
     let block_schedule = Schedule {
         sweeps: (schedule.sweeps / BLOCK_SWEEP_DIVISOR).max(1),
+        t_start: schedule.t_start * BLOCK_TEMPERATURE,
+        t_end: schedule.t_end * BLOCK_TEMPERATURE,
         domes: 1,
         ..*schedule
     };
@@ -409,7 +419,9 @@ mod tests {
         let fresh = env("GLINT_VEDGE_FRESH", "0") == "1";
         let wts = def.tool_aware_weights(&tool, mm);
         let judge = def.tool_aware_weights(&tool, 0.254);
-        let tscale: f64 = env("GLINT_VEDGE_TSCALE", "1").parse().unwrap();
+        let tscale: f64 = env("GLINT_VEDGE_TSCALE", &BLOCK_TEMPERATURE.to_string())
+            .parse()
+            .unwrap();
         let base = random_arrangement(&s, 300, 300, 2009);
         let shares = deal(&base, &[900; 100]);
         let sc = Schedule {

@@ -345,7 +345,7 @@ impl Stage for ArrangeStage {
     // blocks get more of the sweeps (issue 14). 7: blocks anneal at 0.7× the temperatures
     // (issue 14). 8: with max_depth, the candidate (dome count, seed) whose depth-fitted
     // heights have the least A_v (issue 12). 9: the default schedule is 0.7× as hot
-    // (0.007 → 0.0014), and blocks anneal at it unchanged (issue 12).
+    // (0.007 → 0.0014), and blocks anneal at 0.7× of it (issue 12).
     const VERSION: u32 = 9;
     const LONG: bool = true;
     type Params = ArrangeParams;

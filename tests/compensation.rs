@@ -65,9 +65,7 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
     // Every iteration is milled and simulated as milled; only the kept one is written as
     // G-code and simulated as designed (the others' would be thrown away).
     let runs = |stage: &str| {
-        r.events
-            .iter()
-            .filter(|e| e["reason"] == "stage" && e["tile"] == "spiral" && e["stage"] == stage)
+        r.stage_events("spiral", stage)
             .filter(|e| e["status"] == "built")
             .count()
     };

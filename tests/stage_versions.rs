@@ -121,16 +121,11 @@ fn no_stage_changes_its_output_without_a_version_bump() {
     let now: Vec<Row> = GRAPH
         .iter()
         .map(|node| {
+            // The tile's own chain (tiny.toml's one tile, `t`), not the tool-blind
+            // comparison's beside it.
             let e = r
-                .events
-                .iter()
-                // The tile's own chain: the tool-blind comparison's runs beside it and
-                // reports the same stages, in either order.
-                .find(|e| {
-                    e["reason"] == "stage"
-                        && e["stage"] == node.name
-                        && !e["tile"].as_str().unwrap_or("").contains('~')
-                })
+                .stage_events("t", node.name)
+                .next()
                 .unwrap_or_else(|| panic!("no event for stage `{}`", node.name));
             Row {
                 stage: node.name.to_string(),

@@ -118,11 +118,21 @@ impl Run {
             .collect()
     }
 
-    /// The explain lines of a stage.
-    pub fn explain(&self, tile: &str, stage: &str) -> Vec<String> {
+    /// The events of one stage of one chain (`tile`, or `tile~tool-blind` for the
+    /// comparison's chain, which runs beside the tile's own so their events interleave).
+    pub fn stage_events<'a>(
+        &'a self,
+        tile: &'a str,
+        stage: &'a str,
+    ) -> impl Iterator<Item = &'a Value> + 'a {
         self.events
             .iter()
-            .filter(|e| e["reason"] == "stage" && e["tile"] == tile && e["stage"] == stage)
+            .filter(move |e| e["reason"] == "stage" && e["tile"] == tile && e["stage"] == stage)
+    }
+
+    /// The explain lines of a stage.
+    pub fn explain(&self, tile: &str, stage: &str) -> Vec<String> {
+        self.stage_events(tile, stage)
             .flat_map(|e| e["explain"].as_array().cloned().unwrap_or_default())
             .map(|v| v.as_str().unwrap_or("").to_string())
             .collect()

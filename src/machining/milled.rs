@@ -82,6 +82,105 @@ struct SweptPass<'a> {
     axis: Axis,
     lines: Vec<SweptLine<'a>>,
     zmin: f64,
+    floor: FloorPyramid,
+}
+
+/// Side of a [`FloorPyramid`] cell (mm), along and across the lines: coarse enough that a
+/// 300×300-facet pass is a few million cells, fine against the tool's reach.
+const FLOOR_CELL_MM: f64 = 0.2;
+
+/// Lowest move z over cells of one pass (lines × along), and its 2×2 minima level by level,
+/// so that the lowest z within any window comes from at most four cells. A window's floor
+/// lets [`envelope_at`] stop at `radius_for_depth(best − local floor)` instead of the whole
+/// pass's lowest z: on a 4 mm deep relief the local floor is a fraction of a millimetre
+/// below the surface, and the lines visited per sample drop accordingly. Values are a
+/// superset's minimum, so never above the true floor of the window (the pruning stays
+/// exact).
+struct FloorPyramid {
+    /// Across coordinate of cell row 0's lower edge.
+    across0: f64,
+    /// Levels from the finest: (columns along, rows across, minima row-major).
+    levels: Vec<(usize, usize, Vec<f32>)>,
+}
+
+impl FloorPyramid {
+    fn new(lines: &[SweptLine<'_>]) -> FloorPyramid {
+        let across0 = lines.first().map_or(0.0, |l| l.across);
+        let last = lines.last().map_or(0.0, |l| l.across);
+        let rows = ((last - across0) / FLOOR_CELL_MM) as usize + 1;
+        let per_cell = (FLOOR_CELL_MM / BUCKET_MM).round().max(1.0) as usize;
+        let cols = lines
+            .iter()
+            .map(|l| l.buckets.len().div_ceil(per_cell))
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let mut base = vec![f32::INFINITY; rows * cols];
+        for l in lines {
+            let r = (((l.across - across0) / FLOOR_CELL_MM) as usize).min(rows - 1);
+            for (b, &z) in l.buckets.iter().enumerate() {
+                let cell = &mut base[r * cols + b / per_cell];
+                *cell = cell.min(f32_at_most(z));
+            }
+        }
+        let mut levels = vec![(cols, rows, base)];
+        while let Some((c, r, v)) = levels.last().filter(|(c, r, _)| *c > 1 || *r > 1) {
+            let (c2, r2) = (c.div_ceil(2), r.div_ceil(2));
+            let mut up = vec![f32::INFINITY; c2 * r2];
+            for j in 0..*r {
+                for i in 0..*c {
+                    let u = &mut up[(j / 2) * c2 + i / 2];
+                    *u = u.min(v[j * c + i]);
+                }
+            }
+            levels.push((c2, r2, up));
+        }
+        FloorPyramid { across0, levels }
+    }
+
+    /// One cell holding `z` (tests: the pass-wide floor the pyramid refines).
+    #[cfg(test)]
+    fn flat(z: f64) -> FloorPyramid {
+        FloorPyramid {
+            across0: 0.0,
+            levels: vec![(1, 1, vec![f32_at_most(z)])],
+        }
+    }
+
+    /// A lower bound of every move's z within `radius` of (`ta` along, `tc` across).
+    fn floor_near(&self, ta: f64, tc: f64, radius: f64) -> f64 {
+        // A hair wider, so that a cell boundary's rounding cannot drop a move at the edge.
+        let radius = radius + 1e-9;
+        let (cols, rows, _) = self.levels[0];
+        let cell = |v: f64, n: usize| ((v / FLOOR_CELL_MM).floor().max(0.0) as usize).min(n - 1);
+        let (c0, c1) = (cell(ta - radius, cols), cell(ta + radius, cols));
+        let (r0, r1) = (
+            cell(tc - radius - self.across0, rows),
+            cell(tc + radius - self.across0, rows),
+        );
+        // The coarsest level needed: at 2^k ≥ span the window straddles at most two cells.
+        let span = (c1 - c0).max(r1 - r0);
+        let k = (usize::BITS - span.saturating_sub(1).leading_zeros()) as usize;
+        let (c, _, v) = &self.levels[k.min(self.levels.len() - 1)];
+        let (c0, c1, r0, r1) = (c0 >> k, c1 >> k, r0 >> k, r1 >> k);
+        let mut low = f32::INFINITY;
+        for r in r0..=r1 {
+            for i in c0..=c1 {
+                low = low.min(v[r * c + i]);
+            }
+        }
+        low as f64
+    }
+}
+
+/// The largest f32 not above `z` (a floor must not round upwards).
+fn f32_at_most(z: f64) -> f32 {
+    let f = z as f32;
+    if (f as f64) > z {
+        f.next_down()
+    } else {
+        f
+    }
 }
 
 fn swept_pass<'a>(pass: &PassView<'a>) -> Option<SweptPass<'a>> {
@@ -133,10 +232,12 @@ fn swept_pass<'a>(pass: &PassView<'a>) -> Option<SweptPass<'a>> {
         .flat_map(|l| l.buckets.iter())
         .cloned()
         .fold(f64::INFINITY, f64::min);
+    let floor = FloorPyramid::new(&lines);
     Some(SweptPass {
         axis: pass.info.axis,
         lines,
         zmin,
+        floor,
     })
 }
 
@@ -167,7 +268,8 @@ fn segment_low(c: &Cutter, e: f64, ta: f64, a: (f64, f64), b: (f64, f64)) -> f64
 /// Lowest tool surface over (x, y) swept by one pass, starting from `best` (G-code
 /// frame). Lines are visited nearest first; a line or a move whose lowest z, raised by the
 /// profile at its nearest distance, cannot beat `best` is skipped, and no candidate
-/// farther than radius_for_depth(best − lowest z of the pass) can win.
+/// farther than radius_for_depth(best − lowest z near the point) can win (the floor is
+/// [`FloorPyramid::floor_near`] within the radius the previous floor allowed).
 fn envelope_at(g: &SweptPass<'_>, c: &Cutter, x: f64, y: f64, mut best: f64) -> f64 {
     let (ta, tc) = match g.axis {
         Axis::X => (x, y),
@@ -175,10 +277,18 @@ fn envelope_at(g: &SweptPass<'_>, c: &Cutter, x: f64, y: f64, mut best: f64) -> 
     };
     let n = g.lines.len();
     let start = g.lines.partition_point(|l| l.across < tc);
+    // The floor under the reach: the pass's lowest z at first, then the lowest z within
+    // the current radius, refined whenever the radius has halved since.
+    let (mut floor, mut refined_at) = (g.zmin, f64::INFINITY);
     // Walk outwards from the across coordinate, both sides interleaved.
     let (mut lo, mut hi) = (start as isize - 1, start);
     loop {
-        let rs = c.radius_for_depth(best - g.zmin) + 1e-12;
+        let mut rs = c.radius_for_depth(best - floor) + 1e-12;
+        if rs < 0.5 * refined_at {
+            refined_at = rs;
+            floor = floor.max(g.floor.floor_near(ta, tc, rs));
+            rs = c.radius_for_depth(best - floor) + 1e-12;
+        }
         let dl = if lo >= 0 {
             tc - g.lines[lo as usize].across
         } else {
@@ -450,6 +560,80 @@ mod tests {
                         v >= field.height_at(x, y) - BELOW_MM - 1e-5,
                         "gouge at ({x}, {y})"
                     );
+                }
+            }
+        }
+    }
+
+    /// Deep random reliefs (up to ±1.2 slope on 0.8 mm facets, 6×5 facets) and their passes.
+    fn deep_passes(seed: u64) -> Vec<(crate::machining::Toolpath, Tool)> {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        (0..6)
+            .map(|case| {
+                let field = random_field(&mut rng, 6, 5, 0.8, 1.2);
+                let tool = random_tool(&mut rng, case % 3);
+                let params = PathParams {
+                    step_along_mm: 0.05,
+                    step_across_mm: 0.07,
+                    ..PathParams::default()
+                };
+                let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
+                (reduce_toolpath(&tp.view(), 2e-3).unwrap(), tool)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn floor_is_never_above_a_move_in_the_window() {
+        use rand::Rng;
+        let mut rng = Pcg64::seed_from_u64(5);
+        for (tp, _) in deep_passes(3) {
+            for pass in tp.view().passes() {
+                let g = swept_pass(&pass).unwrap();
+                for _ in 0..300 {
+                    let ta = rng.gen_range(-1.0..6.0);
+                    let tc = rng.gen_range(-1.0..6.0);
+                    let r = rng.gen_range(0.01..2.0);
+                    let floor = g.floor.floor_near(ta, tc, r);
+                    for l in g.lines.iter().filter(|l| (l.across - tc).abs() <= r) {
+                        for k in 0..l.len().saturating_sub(1) {
+                            let (a, b) = (l.pt(k), l.pt(k + 1));
+                            // The part of the move within [ta − r, ta + r], if any.
+                            let (lo, hi) = (a.0.max(ta - r), b.0.min(ta + r));
+                            if lo > hi {
+                                continue;
+                            }
+                            let z =
+                                |t: f64| a.1 + (b.1 - a.1) * (t - a.0) / (b.0 - a.0).max(1e-300);
+                            assert!(
+                                floor <= z(lo).min(z(hi)),
+                                "floor {floor} above a move at {lo}..{hi} (window {ta}, {tc}, {r})"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn local_floor_prunes_without_changing_a_bit() {
+        for (tp, tool) in deep_passes(8) {
+            let c = Cutter::from_tool(&tool).unwrap();
+            let [sx, sy] = tp.meta.size_mm;
+            for pass in tp.view().passes() {
+                let local = swept_pass(&pass).unwrap();
+                let mut flat = swept_pass(&pass).unwrap();
+                flat.floor = FloorPyramid::flat(flat.zmin);
+                for j in 0..37 {
+                    for i in 0..41 {
+                        let (x, y) = (i as f64 * sx / 41.0, j as f64 * sy / 37.0);
+                        for start in [0.0, -0.3] {
+                            let a = envelope_at(&local, &c, x, y, start);
+                            let b = envelope_at(&flat, &c, x, y, start);
+                            assert_eq!(a.to_bits(), b.to_bits(), "at ({x}, {y}) from {start}");
+                        }
+                    }
                 }
             }
         }

@@ -63,6 +63,16 @@
 //! schedule: 1× A_v 0.0390, 0.1440 valleys per edge, E 1.0454e-5; 0.7× 0.0379, 0.1305,
 //! 1.0494e-5; 0.5× 0.0376, 0.1195, 1.0538e-5; the mis-cut per edge 0.0140 at all three and
 //! the closure term I +10 % and +20 %.
+//!
+//! Blocks price the tool as on [`TEMPERATURE_FACET_MM`] facets (arrange version 10), the
+//! facets the schedule and `w_tool` were tuned on, as the temperature probe already did. On
+//! 0.254 mm facets the real tip is four times a facet's share, the tool term 90 % of E, and
+//! the annealer traded closure for it without getting fewer valleys. `vedge_harness` on 40
+//! blocks (`GLINT_VEDGE_BLOCK_MM`): priced on 0.254 mm, A_v 0.0379 and 0.1305 valleys per
+//! edge; on 1.016 mm, 0.0336 and 0.1190, for 2 % more mis-cut width (0.0143 per edge
+//! against 0.0140). The whole 300×300 tile (`glint build`, tool-aware, iteration 0) went
+//! from A_v 0.0427, 0.1306 valleys per edge and as-milled W1 2.016° to 0.0382, 0.1198 and
+//! 1.829°; against the 30×30 spiral's 0.0388 and 0.1278 that is A_v +10.2 % → −1.6 %.
 
 use super::energy::{energies, Weights};
 use super::{anneal, random_arrangement, Annealed, Schedule};
@@ -184,6 +194,13 @@ pub(super) fn anneal_blocks(
         domes: 1,
         ..*schedule
     };
+    // Each block is a 30×30 tile and anneals the energy the schedule was tuned on: a
+    // tool-aware block prices the tool as on TEMPERATURE_FACET_MM facets, like the
+    // temperature probe (`Schedule::temperature_tool`; module doc, last section).
+    let block_weights = Weights {
+        tool: weights.tool.and(schedule.temperature_tool.or(weights.tool)),
+        ..*weights
+    };
     let done = AtomicU64::new(0);
     let nb = rects.len() as f64;
     let quiet = |_f: f64| {};
@@ -208,7 +225,7 @@ pub(super) fn anneal_blocks(
                 &s,
                 r[1] - r[0],
                 r[3] - r[2],
-                weights,
+                &block_weights,
                 &block_schedule,
                 bseed,
                 &p,
@@ -415,7 +432,7 @@ mod tests {
             return;
         }
         let s = pipeline_samples(90_000);
-        let mm: f64 = env("GLINT_VEDGE_BLOCK_MM", "0.254").parse().unwrap();
+        let mm: f64 = env("GLINT_VEDGE_BLOCK_MM", "1.016").parse().unwrap();
         let fresh = env("GLINT_VEDGE_FRESH", "0") == "1";
         let wts = def.tool_aware_weights(&tool, mm);
         let judge = def.tool_aware_weights(&tool, 0.254);

@@ -61,8 +61,8 @@ pub struct Schedule {
     pub domes: u32,
     /// The tool term the temperature scale is probed with, when the energy has one (`None`:
     /// the energy's own). The temperatures were tuned on the spiral's 1.016 mm facets
-    /// ([`TEMPERATURE_FACET_MM`]); the energy itself must price the tool on the real facets,
-    /// but a V strip is the tip's width, a fixed count times tip/facet, so on 0.254 mm facets
+    /// ([`TEMPERATURE_FACET_MM`]); a whole tile's energy prices the tool on its real facets
+    /// (the blocks of a large tile price it as on these, `blocks`), but a V strip is the tip's width, a fixed count times tip/facet, so on 0.254 mm facets
     /// it is 4× the share of the mean |ΔE| and a scale probed with it anneals C and V 4×
     /// hotter (issue 14: 31 % more valleys at 300×300 for the same strips and mis-cut width).
     /// The stage sets the same tool on [`TEMPERATURE_FACET_MM`] facets.

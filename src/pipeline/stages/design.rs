@@ -345,8 +345,9 @@ impl Stage for ArrangeStage {
     // blocks get more of the sweeps (issue 14). 7: blocks anneal at 0.7× the temperatures
     // (issue 14). 8: with max_depth, the candidate (dome count, seed) whose depth-fitted
     // heights have the least A_v (issue 12). 9: the default schedule is 0.7× as hot
-    // (0.007 → 0.0014), and blocks anneal at 0.7× of it (issue 12).
-    const VERSION: u32 = 9;
+    // (0.007 → 0.0014), and blocks anneal at 0.7× of it (issue 12). 10: blocks price the
+    // tool as on 1.016 mm facets, like the temperature probe (issue 14).
+    const VERSION: u32 = 10;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;

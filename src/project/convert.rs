@@ -96,10 +96,24 @@ impl MaterialDef {
     }
 }
 
-/// Default weight of the tool term. Measured on the spiral (issue 12, at the schedule of
-/// arrange version 8, 1/0.7× as hot as today's): 0.01 barely moves the
-/// as-milled figures, 0.3 gives A_v 0.042 with V 269 and the lowest as-milled central
-/// excess, 1.0 lowers A_v further (0.033) but raises V to 365.
+/// Default weight of the tool term (issue 12). First measured on the spiral at the schedule
+/// of arrange version 8 (1/0.7× as hot as today's): 0.01 barely moved the as-milled
+/// figures, 0.3 gave A_v 0.042 with V 269, 1.0 A_v 0.033 with V 365. At arrange version
+/// 10, as-milled W1 of the spiral built at tile seeds 2009, 10 and 3:
+///
+/// | w_tool | 2009 | 10 | 3 | mean | A_v | V |
+/// |---|---|---|---|---|---|---|
+/// | 0.15 | 1.313° | 1.364° | 1.347° | 1.341° | 0.053–0.055 | 230–267 |
+/// | 0.3 | 1.071° | 1.074° | 1.116° | 1.087° | 0.039–0.045 | 230–263 |
+/// | 0.45 | 1.054° | 1.054° | 1.053° | 1.054° | 0.035–0.040 | 235–264 |
+/// | 0.5 | 1.058° | 0.997° | 1.030° | 1.028° | 0.034–0.038 | 245–258 |
+/// | 0.6 | 0.999° | 1.010° | 1.139° | 1.049° | 0.033–0.036 | 233–282 |
+/// | 1.0 | 1.174° | 1.084° | 1.233° | 1.164° | 0.037–0.042 | 296–385 |
+///
+/// 0.5 is 5 % better on average, but it stays at 0.3: it lowers the 30×30 spiral's A_v to
+/// 0.0342 and not the 300×300 tile's (0.0381), which `glint bench scale` then puts 11.4 %
+/// above it, outside issue 14's 10 %. (With `max_depth = 2.0`, seed 2009, 0.5 against 0.3:
+/// W1 1.345° against 1.337°, central excess 0.00257 against 0.00314.)
 pub const DEFAULT_W_TOOL: f64 = 0.3;
 
 impl ArrangementDef {

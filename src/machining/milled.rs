@@ -531,19 +531,29 @@ mod tests {
         best + tp.meta.top_mm
     }
 
+    /// The drop-cutter's path over `field` at the given steps, reduced within 2 µm.
+    fn reduced_path(
+        field: &FacetField,
+        tool: &Tool,
+        along: f64,
+        across: f64,
+    ) -> crate::machining::Toolpath {
+        let params = PathParams {
+            step_along_mm: along,
+            step_across_mm: across,
+            ..PathParams::default()
+        };
+        let tp = no_progress(|p| drop_cutter(field, tool, &params, p)).unwrap();
+        reduce_toolpath(&tp.view(), 2e-3).unwrap()
+    }
+
     #[test]
     fn envelope_matches_brute_force_and_stays_above_design() {
         let mut rng = Pcg64::seed_from_u64(11);
         for case in 0..9 {
             let field = random_field(&mut rng, 3, 3, 1.0, 0.6);
             let tool = random_tool(&mut rng, case % 3);
-            let params = PathParams {
-                step_along_mm: 0.1,
-                step_across_mm: 0.15,
-                ..PathParams::default()
-            };
-            let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-            let red = reduce_toolpath(&tp.view(), 2e-3).unwrap();
+            let red = reduced_path(&field, &tool, 0.1, 0.15);
             let m = milled_surface(&red.view(), &tool, 0.13).unwrap();
             for j in (case % 3..m.ny).step_by(3) {
                 for i in (case % 2..m.nx).step_by(3) {
@@ -572,13 +582,7 @@ mod tests {
             .map(|case| {
                 let field = random_field(&mut rng, 6, 5, 0.8, 1.2);
                 let tool = random_tool(&mut rng, case % 3);
-                let params = PathParams {
-                    step_along_mm: 0.05,
-                    step_across_mm: 0.07,
-                    ..PathParams::default()
-                };
-                let tp = no_progress(|p| drop_cutter(&field, &tool, &params, p)).unwrap();
-                (reduce_toolpath(&tp.view(), 2e-3).unwrap(), tool)
+                (reduced_path(&field, &tool, 0.05, 0.07), tool)
             })
             .collect()
     }

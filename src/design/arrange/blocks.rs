@@ -328,6 +328,45 @@ mod tests {
         }
     }
 
+    /// A tool-aware block anneals with the tool the schedule's temperatures were probed with
+    /// (as on 1.016 mm facets), not the one on the tile's own small facets; the tile's
+    /// reported energies still price its real facets.
+    #[test]
+    fn blocks_price_the_tool_as_on_the_tuned_facets() {
+        use super::super::{spiral_tool_term as term, TEMPERATURE_FACET_MM};
+        let (w, h) = (60, 30);
+        let s = random_samples(w * h, 21);
+        let real = Weights {
+            tool: Some(term(0.254)),
+            ..Weights::default()
+        };
+        let tuned = Weights {
+            tool: Some(term(TEMPERATURE_FACET_MM)),
+            ..Weights::default()
+        };
+        let probed = Schedule {
+            sweeps: 200,
+            temperature_tool: tuned.tool,
+            ..Schedule::default()
+        };
+        let run = |wts: &Weights, sc: &Schedule| {
+            no_progress(|p| anneal(&s, w, h, wts, sc, 5, p)).unwrap()
+        };
+        let blocks = run(&real, &probed);
+        assert_eq!(blocks.field, run(&tuned, &probed).field);
+        assert_eq!(blocks.energies, energies(&blocks.field, &real));
+        // Without the probe the blocks price the real facets, and arrange differently.
+        let own = Schedule {
+            temperature_tool: None,
+            ..probed
+        };
+        assert_ne!(blocks.field, run(&real, &own).field);
+        // A tool-blind energy stays tool-blind whatever the probe.
+        let blind = run(&Weights::default(), &probed);
+        assert_eq!(blind.energies.t, 0.0);
+        assert_eq!(blind, run(&Weights::default(), &own));
+    }
+
     /// A cut tile is a permutation of the samples, deterministic, far below a random
     /// arrangement in E, and each block keeps the order of its dome start (far fewer
     /// valleys than a random arrangement).

@@ -502,6 +502,15 @@ fn polish(run: &mut Run, weights: &Weights, progress: &Progress) -> Result<(), C
     Ok(())
 }
 
+/// The spiral's cone on facets of `mm`, at weight 0.3 (the tests' tool term).
+#[cfg(test)]
+pub(super) fn spiral_tool_term(mm: f64) -> ToolTerm {
+    ToolTerm {
+        weight: 0.3,
+        section: ToolSection::of(&crate::machining::bench::spiral_tool(), mm),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -574,11 +583,7 @@ mod tests {
     /// mis-cut width.
     #[test]
     fn temperature_probe_on_tuned_facets() {
-        let tool = crate::machining::bench::spiral_tool();
-        let term = |mm: f64| ToolTerm {
-            weight: 0.3,
-            section: ToolSection::of(&tool, mm),
-        };
+        let term = spiral_tool_term;
         let s = random_samples(24 * 24, 8);
         let wts = Weights {
             tool: Some(term(0.254)),

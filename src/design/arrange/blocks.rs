@@ -197,10 +197,7 @@ pub(super) fn anneal_blocks(
     // Each block is a 30×30 tile and anneals the energy the schedule was tuned on: a
     // tool-aware block prices the tool as on TEMPERATURE_FACET_MM facets, like the
     // temperature probe (`Schedule::temperature_tool`; module doc, last section).
-    let block_weights = Weights {
-        tool: weights.tool.and(schedule.temperature_tool.or(weights.tool)),
-        ..*weights
-    };
+    let block_weights = schedule.tuned_weights(weights);
     let done = AtomicU64::new(0);
     let nb = rects.len() as f64;
     let quiet = |_f: f64| {};

@@ -62,11 +62,23 @@ pub struct Schedule {
     /// The tool term the temperature scale is probed with, when the energy has one (`None`:
     /// the energy's own). The temperatures were tuned on the spiral's 1.016 mm facets
     /// ([`TEMPERATURE_FACET_MM`]); a whole tile's energy prices the tool on its real facets
-    /// (the blocks of a large tile price it as on these, `blocks`), but a V strip is the tip's width, a fixed count times tip/facet, so on 0.254 mm facets
-    /// it is 4× the share of the mean |ΔE| and a scale probed with it anneals C and V 4×
-    /// hotter (issue 14: 31 % more valleys at 300×300 for the same strips and mis-cut width).
-    /// The stage sets the same tool on [`TEMPERATURE_FACET_MM`] facets.
+    /// (the blocks of a large tile price it as on these, `blocks`), but a V strip is the
+    /// tip's width, a fixed count times tip/facet, so on 0.254 mm facets it is 4× the share
+    /// of the mean |ΔE| and a scale probed with it anneals C and V 4× hotter (issue 14: 31 %
+    /// more valleys at 300×300 for the same strips and mis-cut width). The stage sets the
+    /// same tool on [`TEMPERATURE_FACET_MM`] facets.
     pub temperature_tool: Option<ToolTerm>,
+}
+
+impl Schedule {
+    /// `weights` with the tool term as on the facets the schedule was tuned on
+    /// ([`Schedule::temperature_tool`]); a tool-blind energy stays tool-blind.
+    pub(crate) fn tuned_weights(&self, weights: &Weights) -> Weights {
+        Weights {
+            tool: weights.tool.and(self.temperature_tool.or(weights.tool)),
+            ..*weights
+        }
+    }
 }
 
 /// The facet size the schedule's temperatures were tuned on (the 30×30 spiral, mm).
@@ -307,10 +319,7 @@ fn anneal_once(
     let (mut e, mut v) = (en.e, en.v_count as i64);
     // Temperature scale: mean |ΔE| of random swaps at the start (with the tool as on the
     // facets the schedule was tuned on, see `Schedule::temperature_tool`).
-    let probe = Weights {
-        tool: weights.tool.and(schedule.temperature_tool.or(weights.tool)),
-        ..*weights
-    };
+    let probe = schedule.tuned_weights(weights);
     let mut scale = 0.0;
     let probes = 1000;
     for _ in 0..probes {

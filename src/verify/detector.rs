@@ -203,10 +203,56 @@ pub fn cone_fraction(hist: &[f64], cone_deg: f64) -> f64 {
     e / total
 }
 
-/// The angle-histogram bin of the angle between two unit vectors.
+/// The angle-histogram bin of the angle between two unit vectors: bin k holds the angles
+/// in [k, k + 1)·[`SPECULAR_BIN_DEG`], found by comparing cos θ with the bins' edge
+/// cosines, so without an `acos` (the tracer bins every exiting ray, and `acos` was 7 % of
+/// its time). The last bin also holds everything beyond it.
 pub fn angle_bin(a: DVec3, b: DVec3) -> usize {
-    let ang = a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
-    ((ang / SPECULAR_BIN_DEG) as usize).min(HIST_BINS - 1)
+    static BINS: std::sync::LazyLock<AngleBins> = std::sync::LazyLock::new(AngleBins::new);
+    BINS.bin(a.dot(b))
+}
+
+/// Cells of [`AngleBins`]' first guess, over the chord length s = √(2(1 − cos θ)) ∈ [0, 2].
+const CHORD_CELLS: usize = 8192;
+
+/// Edge cosines of the angle bins, and a first guess of the bin per chord-length cell.
+struct AngleBins {
+    /// cos(k·SPECULAR_BIN_DEG), k = 0..=HIST_BINS: decreasing.
+    cos_edge: Vec<f64>,
+    /// The bin at the start of each chord cell (a guess: `bin` corrects it either way).
+    guess: Vec<u16>,
+}
+
+impl AngleBins {
+    fn new() -> AngleBins {
+        let cos_edge = (0..=HIST_BINS)
+            .map(|k| (k as f64 * SPECULAR_BIN_DEG).to_radians().cos())
+            .collect();
+        let guess = (0..=CHORD_CELLS)
+            .map(|j| {
+                let chord = 2.0 * j as f64 / CHORD_CELLS as f64;
+                let deg = (2.0 * (0.5 * chord).min(1.0).asin()).to_degrees();
+                ((deg / SPECULAR_BIN_DEG) as usize).min(HIST_BINS - 1) as u16
+            })
+            .collect();
+        AngleBins { cos_edge, guess }
+    }
+
+    /// The bin k with cos_edge[k + 1] < c ≤ cos_edge[k] (c clamped to [−1, 1]).
+    #[inline]
+    fn bin(&self, c: f64) -> usize {
+        let c = c.clamp(-1.0, 1.0);
+        let chord = (2.0 * (1.0 - c)).sqrt();
+        let cell = ((chord * (0.5 * CHORD_CELLS as f64)) as usize).min(CHORD_CELLS);
+        let mut k = self.guess[cell] as usize;
+        while k > 0 && c > self.cos_edge[k] {
+            k -= 1;
+        }
+        while k + 1 < HIST_BINS && c <= self.cos_edge[k + 1] {
+            k += 1;
+        }
+        k
+    }
 }
 
 /// The fixed detectors of one simulation.
@@ -391,6 +437,42 @@ mod tests {
         a.add_direction(DVec3::new(0.0, 0.8, 0.6), 1.0 / 3.0);
         assert!((a.l1(&b) - 0.5).abs() < 1e-12, "{}", a.l1(&b));
         assert!((a.minus(&a).total()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn angle_bins_match_acos() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        let b = DVec3::new(0.3, -0.2, 0.9).normalize();
+        let mut checked = 0;
+        for i in 0..200_000 {
+            // Directions all over the sphere, and a third within 2° of `b` (small angles,
+            // where the bins are narrowest in cos θ).
+            let a = if i % 3 == 0 {
+                (b + 0.035 * DVec3::new(rng.gen(), rng.gen(), rng.gen())).normalize()
+            } else {
+                DVec3::new(rng.gen(), rng.gen(), rng.gen()) * 2.0 - 1.0
+            };
+            let Some(a) = a.try_normalize() else { continue };
+            let deg = a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+            let by_acos = ((deg / SPECULAR_BIN_DEG) as usize).min(HIST_BINS - 1);
+            let edge = (deg / SPECULAR_BIN_DEG).round() * SPECULAR_BIN_DEG;
+            if (deg - edge).abs() > 1e-9 {
+                assert_eq!(angle_bin(a, b), by_acos, "{deg}°");
+                checked += 1;
+            }
+        }
+        assert!(checked > 190_000);
+        assert_eq!(angle_bin(b, b), 0);
+        assert_eq!(angle_bin(-b, b), HIST_BINS - 1);
+        let at = |deg: f64| {
+            let r = deg.to_radians();
+            angle_bin(DVec3::new(r.sin(), 0.0, r.cos()), DVec3::Z)
+        };
+        assert_eq!(
+            (at(0.05), at(0.15), at(89.95), at(179.99)),
+            (0, 1, 899, 1799)
+        );
     }
 
     #[test]

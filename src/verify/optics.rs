@@ -43,25 +43,55 @@ pub fn conductor_fresnel(cos_i: f64, ior: [f64; 2]) -> f64 {
     0.5 * (rs + rp)
 }
 
-/// [`conductor_fresnel`] for one material, with η² computed once and the complex square
-/// root taken in closed form (√z = (√((|z| + a)/2), sign(b)·√((|z| − a)/2)) for z = a + ib)
-/// instead of through polar coordinates: the tracer evaluates it at every bounce.
-#[derive(Clone, Copy, Debug)]
+/// [`conductor_fresnel`] for one material, tabulated: the tracer evaluates it at every
+/// bounce, and the exact form (three dependent square roots and two complex divisions) was
+/// a tenth of its time. Linear interpolation between [`FRESNEL_TABLE`] + 1 exact values is
+/// checked against the exact F at every interval's midpoint when the table is built, and
+/// used only if it is within [`FRESNEL_TABLE_TOL`] everywhere (aluminium: 4e-9), far below
+/// the tracer's Monte-Carlo noise. A material whose F has a kink (n < 1 with small k, at its
+/// critical angle) keeps the exact form, as does grazing incidence.
+#[derive(Clone, Debug)]
 pub(crate) struct Conductor {
     eta2: Complex64,
+    /// F at cos θᵢ = k / FRESNEL_TABLE, k = 0..=FRESNEL_TABLE; empty: exact F only.
+    table: Vec<f64>,
 }
+
+/// Intervals of the Fresnel table over cos θᵢ ∈ [0, 1].
+const FRESNEL_TABLE: usize = 16384;
+
+/// Largest interpolation error the table may have at an interval's midpoint.
+const FRESNEL_TABLE_TOL: f64 = 1e-8;
+
+/// Incidence cosines below this are computed exactly: near grazing incidence F rises to 1
+/// steeply (a 4096-interval table of aluminium erred by 1e-7 at cos θᵢ = 0.003).
+const FRESNEL_EXACT_BELOW: f64 = 0.125;
 
 impl Conductor {
     pub fn new(ior: [f64; 2]) -> Conductor {
-        Conductor {
+        let mut conductor = Conductor {
             eta2: Complex64::new(ior[0], ior[1]).powi(2),
+            table: Vec::new(),
+        };
+        // Points below FRESNEL_EXACT_BELOW are never read.
+        let at = |k: f64| conductor.exact(k / FRESNEL_TABLE as f64);
+        let first = (FRESNEL_EXACT_BELOW * FRESNEL_TABLE as f64) as usize;
+        let table: Vec<f64> = (0..=FRESNEL_TABLE)
+            .map(|k| if k < first { f64::NAN } else { at(k as f64) })
+            .collect();
+        let smooth = (first..FRESNEL_TABLE).all(|k| {
+            (0.5 * (table[k] + table[k + 1]) - at(k as f64 + 0.5)).abs() <= FRESNEL_TABLE_TOL
+        });
+        if smooth {
+            conductor.table = table;
         }
+        conductor
     }
 
-    /// F(cos_i), unpolarised: the same formula as [`conductor_fresnel`], |r|² taken as
-    /// |numerator|² / |denominator|².
-    pub fn reflectance(&self, cos_i: f64) -> f64 {
-        let c = cos_i.clamp(0.0, 1.0);
+    /// F(c), c ∈ [0, 1]: the same formula as [`conductor_fresnel`], with η² computed once
+    /// and the complex square root in closed form (√z = (√((|z| + a)/2),
+    /// sign(b)·√((|z| − a)/2)) for z = a + ib), |r|² as |numerator|² / |denominator|².
+    fn exact(&self, c: f64) -> f64 {
         let z = self.eta2 - (1.0 - c * c);
         // |z| is near |η|² (≈ 50 for aluminium): no overflow to guard against, so no hypot.
         let r = (z.re * z.re + z.im * z.im).sqrt();
@@ -76,6 +106,19 @@ impl Conductor {
             return 1.0; // grazing incidence on a perfect conductor
         }
         0.5 * (rs + rp)
+    }
+
+    /// F(cos_i), unpolarised, cos_i clamped to [0, 1].
+    #[inline]
+    pub fn reflectance(&self, cos_i: f64) -> f64 {
+        let c = cos_i.clamp(0.0, 1.0);
+        if c < FRESNEL_EXACT_BELOW || self.table.is_empty() {
+            return self.exact(c);
+        }
+        let x = c * FRESNEL_TABLE as f64;
+        let k = (x as usize).min(FRESNEL_TABLE - 1);
+        let (a, b) = (self.table[k], self.table[k + 1]);
+        a + (b - a) * (x - k as f64)
     }
 }
 
@@ -179,11 +222,14 @@ fn smith_g1_ratio(alpha: f64, c: f64) -> (f64, f64) {
     if c <= 0.0 {
         return (0.0, 1.0);
     }
-    let v = alpha * (1.0 - c * c).max(0.0).sqrt();
+    let s2 = (1.0 - c * c).max(0.0);
     let u = c;
-    if u >= 1.6 * v {
+    // u ≥ 1.6v, compared squared: nearly every bounce of a narrow lobe is here, and it
+    // needs no square root.
+    if u * u >= 2.56 * alpha * alpha * s2 {
         (1.0, 1.0)
     } else {
+        let v = alpha * s2.sqrt();
         (
             3.535 * u * v + 2.181 * u * u,
             v * v + 2.276 * u * v + 2.577 * u * u,
@@ -235,12 +281,23 @@ mod tests {
     fn precomputed_conductor_matches_the_reference_fresnel() {
         for &(n, k) in &[(1.2, 7.0), (0.2, 3.0), (2.5, 0.5), (1.5, 0.0), (0.05, 0.01)] {
             let fast = Conductor::new([n, k]);
+            // The table's midpoint check bounds the error between its points; the exact
+            // form is used where it would not hold (here the n, k ≪ 1 material).
+            let tol = 2.0 * FRESNEL_TABLE_TOL;
             for i in 0..=1000 {
                 let c = i as f64 / 1000.0;
                 let (a, b) = (fast.reflectance(c), conductor_fresnel(c, [n, k]));
-                assert!((a - b).abs() < 1e-12, "({n},{k}) cos {c}: {a} vs {b}");
-                assert!((a - fresnel_real(c, n, k)).abs() < 1e-12 || c == 0.0);
+                assert!((a - b).abs() < tol, "({n},{k}) cos {c}: {a} vs {b}");
+                assert!((a - fresnel_real(c, n, k)).abs() < tol || c == 0.0);
             }
+            // Between the table's points, where interpolation errs most.
+            for i in 0..40_000 {
+                let c = (i as f64 + 0.5) / 40_000.0;
+                let (a, b) = (fast.reflectance(c), conductor_fresnel(c, [n, k]));
+                assert!((a - b).abs() < tol, "({n},{k}) cos {c}: {a} vs {b}");
+            }
+            assert_eq!(fast.table.is_empty(), n < 1.0 && k < 1.0, "({n},{k})");
+            assert_eq!(fast.reflectance(1.5), fast.reflectance(1.0));
             assert_eq!(fast.reflectance(-0.3), fast.reflectance(0.0));
         }
     }

@@ -212,7 +212,8 @@ fn oblique_light_on_a_flat_mirror_hits_the_predicted_wall_pixel() {
     let grid = SlopeGrid::zeros(40, 0.5);
     let sim = run_sim(SimSurface::Facets(&f), &material(0.0), &pa, &grid);
     let fr = conductor_fresnel(th.cos(), AL);
-    assert!((sim.reflected - fr).abs() < 1e-12);
+    // The tracer interpolates a table of F, within 2e-8 of it for aluminium.
+    assert!((sim.reflected - fr).abs() < 2e-8);
     // Exit direction (−sin θ, 0, cos θ) lands at X = −D tan θ on the wall.
     let (d, hw, px) = (
         pa.light.wall_distance_mm,
@@ -221,11 +222,11 @@ fn oblique_light_on_a_flat_mirror_hits_the_predicted_wall_pixel() {
     );
     let col = ((-d * th.tan() + hw) / (2.0 * hw) * px as f64) as usize;
     let row = ((hw - 0.0) / (2.0 * hw) * px as f64) as usize;
-    assert!((sim.wall[row * px + col] - fr).abs() < 1e-12);
+    assert!((sim.wall[row * px + col] - fr).abs() < 2e-8);
     // ... and in slope cell p = tan(θ/2) (parabolic coordinate −tan(θ/2)).
     let (i, j) = grid.cell_of((th / 2.0).tan(), 0.0).unwrap();
-    assert!((sim.exit.mass[j * 40 + i] - fr).abs() < 1e-12);
-    assert!((sim.specular_hist[0] - fr).abs() < 1e-12);
+    assert!((sim.exit.mass[j * 40 + i] - fr).abs() < 2e-8);
+    assert!((sim.specular_hist[0] - fr).abs() < 2e-8);
 }
 
 #[test]

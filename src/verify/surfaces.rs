@@ -213,17 +213,39 @@ impl Tile for RasterTile<'_> {
     }
 }
 
+/// ⌊x⌋ as a cell index. Segments start inside the period (the tracer wraps every bounce
+/// point), so x ≥ 0 nearly always and truncation is the floor; `f64::floor` is a libm call
+/// on the baseline x86-64 target, and this runs twice per segment.
+#[inline]
+fn cell_index(x: f64) -> i64 {
+    if x >= 0.0 {
+        x as i64
+    } else {
+        x.floor() as i64
+    }
+}
+
+/// `i.rem_euclid(n)` without the integer division when i is already in [0, n).
+#[inline]
+fn wrap_index(i: i64, n: usize) -> usize {
+    if (0..n as i64).contains(&i) {
+        i as usize
+    } else {
+        i.rem_euclid(n as i64) as usize
+    }
+}
+
 /// Walk the ray through the cells until it hits the surface or leaves the height range.
 pub(crate) fn trace_segment<T: Tile>(tile: &T, ray: &Ray) -> Segment {
     let (cx, cy) = tile.cell();
     let (o, d) = (ray.o, ray.d);
     let top = tile.top();
-    let mut ix = (o.x / cx).floor() as i64;
-    let mut iy = (o.y / cy).floor() as i64;
+    let mut ix = cell_index(o.x / cx);
+    let mut iy = cell_index(o.y / cy);
     // The cell's index inside the period, stepped with the walk (no division per cell).
     let (nx, ny) = tile.dims();
-    let mut wx = ix.rem_euclid(nx as i64) as usize;
-    let mut wy = iy.rem_euclid(ny as i64) as usize;
+    let mut wx = wrap_index(ix, nx);
+    let mut wy = wrap_index(iy, ny);
     let step = |w: usize, s: i64, n: usize| -> usize {
         if s > 0 {
             if w + 1 == n {

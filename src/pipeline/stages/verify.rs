@@ -133,7 +133,8 @@ impl Stage for SimulateStage {
     // 2: weighted lobe, rim bins, noise floor, tilted-light reference (issue 11).
     // 3: faster tracer (issue 14): Ziggurat normals for the lobe, closed-form Fresnel root,
     //    one division for the lobe weight: the same estimator, other random numbers.
-    const VERSION: u32 = 3;
+    // 4: tabulated Fresnel (within 1e-8 of the exact F), angle bins without acos.
+    const VERSION: u32 = 4;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateIn<'a>;
@@ -157,8 +158,8 @@ inputs! {
 
 impl Stage for SimulateMilledStage {
     const NAME: &'static str = "simulate-milled";
-    // 2: as `simulate` (issue 11). 3: as `simulate` (issue 14).
-    const VERSION: u32 = 3;
+    // 2: as `simulate` (issue 11). 3, 4: as `simulate` (issue 14).
+    const VERSION: u32 = 4;
     const LONG: bool = true;
     type Params = SimulateParams;
     type Inputs<'a> = SimulateMilledIn<'a>;

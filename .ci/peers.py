@@ -146,9 +146,15 @@ def raytrace(cfg, work, threads):
            "threads": threads, "version": mi.__version__}
     for name, fused in [("wavefront", False), ("fused", True)]:
         paths(1, fused)  # compiles the kernels
-        t, c = time.perf_counter(), time.process_time()
-        reflected = paths(cfg["seed"], fused)
-        dt, cpu = time.perf_counter() - t, time.process_time() - c
+        # The fastest of `runs` timed runs, as glint's side is timed.
+        best = None
+        for _ in range(cfg.get("runs", 1)):
+            t, c = time.perf_counter(), time.process_time()
+            reflected = paths(cfg["seed"], fused)
+            dt, cpu = time.perf_counter() - t, time.process_time() - c
+            if best is None or dt < best[0]:
+                best = (dt, cpu, reflected)
+        dt, cpu, reflected = best
         out[name] = {"seconds": dt, "cpu_seconds": cpu, "paths_per_s": rays / dt,
                      "reflected": reflected}
     os.remove(ply)

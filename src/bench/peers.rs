@@ -67,6 +67,9 @@ fn libllvm() -> Option<std::ffi::OsString> {
     found.pop().map(PathBuf::into_os_string)
 }
 
+/// Timed runs of each ray tracer (glint's and Mitsuba's, `.ci/peers.py`); the fastest counts.
+const TRACE_RUNS: usize = 3;
+
 /// Fastest of repeated runs of `f` (at least 3, and until `min_s` seconds have passed).
 fn best_time<T>(min_s: f64, mut f: impl FnMut() -> T) -> (f64, T) {
     let (mut best, mut total, mut reps) = (f64::INFINITY, 0.0, 0);
@@ -171,17 +174,26 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
         max_bounces: 4,
         ..Default::default()
     };
-    let (t, cpu0) = (Instant::now(), cpu_seconds());
-    let traced = no_progress(|p| {
-        crate::verify::raytrace::simulate(
-            crate::verify::raytrace::SimSurface::Facets(f),
-            &d.material,
-            &sim,
-            &d.mfd,
-            p,
-        )
-    })?;
-    let (trace_s, trace_cpu_s) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
+    // The fastest of TRACE_RUNS runs, with that run's CPU time: a single 0.2 s run moved
+    // the ratio by ±20 % between CI runs, and the peer is timed the same way.
+    let mut fastest: Option<(f64, f64, crate::verify::raytrace::SimResult)> = None;
+    for _ in 0..TRACE_RUNS {
+        let (t, cpu0) = (Instant::now(), cpu_seconds());
+        let traced = no_progress(|p| {
+            crate::verify::raytrace::simulate(
+                crate::verify::raytrace::SimSurface::Facets(f),
+                &d.material,
+                &sim,
+                &d.mfd,
+                p,
+            )
+        })?;
+        let (s, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
+        if fastest.as_ref().is_none_or(|b| s < b.0) {
+            fastest = Some((s, cpu, traced));
+        }
+    }
+    let (trace_s, trace_cpu_s, traced) = fastest.expect("TRACE_RUNS > 0");
 
     // Integration: a seeded random 300×300 slope field.
     let n = INTEGRATE_N;
@@ -223,7 +235,7 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
         },
         "raytrace": {
             "designed": "designed.json", "rays": rays, "max_bounces": sim.max_bounces,
-            "seed": 7, "beckmann_alpha": std::f64::consts::SQRT_2 * sigma.to_radians(),
+            "seed": 7, "runs": TRACE_RUNS, "beckmann_alpha": std::f64::consts::SQRT_2 * sigma.to_radians(),
             "ior": d.material.ior,
         },
         "integrate": { "w": n, "h": n, "slopes": "slopes.f64" },

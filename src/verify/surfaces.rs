@@ -213,15 +213,16 @@ impl Tile for RasterTile<'_> {
     }
 }
 
-/// ⌊x⌋ as a cell index. Segments start inside the period (the tracer wraps every bounce
-/// point), so x ≥ 0 nearly always and truncation is the floor; `f64::floor` is a libm call
-/// on the baseline x86-64 target, and this runs twice per segment.
+/// ⌊x⌋ as a cell index, by truncation corrected for negative x: `f64::floor` is a libm
+/// call on the baseline x86-64 target (no `roundsd`), which LLVM hoists out of any branch
+/// around it, and this runs twice per segment.
 #[inline]
 fn cell_index(x: f64) -> i64 {
-    if x >= 0.0 {
-        x as i64
+    let t = x as i64;
+    if (t as f64) > x {
+        t - 1
     } else {
-        x.floor() as i64
+        t
     }
 }
 
@@ -371,6 +372,29 @@ mod tests {
                 Ray { o, d }
             })
             .collect()
+    }
+
+    #[test]
+    fn cell_index_is_the_floor() {
+        let mut rng = Pcg64::seed_from_u64(4);
+        for x in [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            2.5,
+            -2.5,
+            1e-300,
+            -1e-300,
+            29.999999999,
+            -7.0,
+        ] {
+            assert_eq!(cell_index(x), x.floor() as i64, "{x}");
+        }
+        for _ in 0..10_000 {
+            let x = rng.gen_range(-100.0..100.0);
+            assert_eq!(cell_index(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]

@@ -2,7 +2,10 @@
 """The peers' side of `glint bench peers` (issue 14): the same inputs glint measures itself
 on, run through OpenCAMLib, Mitsuba 3 and NumPy on this machine, with the same thread count.
 
-    peers.py WORK_DIR
+    peers.py WORK_DIR [SECTION ...]
+
+SECTION is integrate, raytrace or dropcutter; all three when none is named (glint runs
+the ray tracer alone between its own rounds of tracing).
 
 `glint bench peers` writes WORK_DIR/peers.json (what to run, with how many threads) and the
 inputs beside it, runs this script, then reads WORK_DIR/peers-out.json and the arrays this
@@ -205,6 +208,7 @@ def integrate(cfg, work):
 
 def main():
     work = sys.argv[1]
+    only = sys.argv[2:]
     cfg = json.load(open(os.path.join(work, "peers.json")))
     threads = cfg["threads"]
     out = {}
@@ -212,6 +216,8 @@ def main():
     for key, run in [("integrate", lambda: integrate(cfg["integrate"], work)),
                      ("raytrace", lambda: raytrace(cfg["raytrace"], work, threads)),
                      ("dropcutter", lambda: dropcutter(cfg["dropcutter"], work, threads))]:
+        if only and key not in only:
+            continue
         t = time.perf_counter()
         out[key] = run()
         print(f"peers.py: {key} done in {time.perf_counter() - t:.1f} s", file=sys.stderr)

@@ -67,8 +67,12 @@ fn libllvm() -> Option<std::ffi::OsString> {
     found.pop().map(PathBuf::into_os_string)
 }
 
-/// Timed runs of each ray tracer (glint's and Mitsuba's, `.ci/peers.py`); the fastest counts.
+/// Timed runs of each ray tracer (glint's and Mitsuba's, `.ci/peers.py`) per round; the
+/// fastest over all rounds counts.
 const TRACE_RUNS: usize = 3;
+
+/// Alternating rounds of glint's and Mitsuba's tracer runs.
+const TRACE_ROUNDS: usize = 3;
 
 /// Fastest of repeated runs of `f` (at least 3, and until `min_s` seconds have passed).
 fn best_time<T>(min_s: f64, mut f: impl FnMut() -> T) -> (f64, T) {
@@ -174,26 +178,29 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
         max_bounces: 4,
         ..Default::default()
     };
-    // The fastest of TRACE_RUNS runs, with that run's CPU time: a single 0.2 s run moved
-    // the ratio by ±20 % between CI runs, and the peer is timed the same way.
+    // The fastest of TRACE_RUNS runs per round, with that run's CPU time: a single 0.2 s
+    // run moved the ratio by ±20 % between CI runs, and the peer is timed the same way.
     let mut fastest: Option<(f64, f64, crate::verify::raytrace::SimResult)> = None;
-    for _ in 0..TRACE_RUNS {
-        let (t, cpu0) = (Instant::now(), cpu_seconds());
-        let traced = no_progress(|p| {
-            crate::verify::raytrace::simulate(
-                crate::verify::raytrace::SimSurface::Facets(f),
-                &d.material,
-                &sim,
-                &d.mfd,
-                p,
-            )
-        })?;
-        let (s, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
-        if fastest.as_ref().is_none_or(|b| s < b.0) {
-            fastest = Some((s, cpu, traced));
+    let mut trace_round = || -> Res<()> {
+        for _ in 0..TRACE_RUNS {
+            let (t, cpu0) = (Instant::now(), cpu_seconds());
+            let traced = no_progress(|p| {
+                crate::verify::raytrace::simulate(
+                    crate::verify::raytrace::SimSurface::Facets(f),
+                    &d.material,
+                    &sim,
+                    &d.mfd,
+                    p,
+                )
+            })?;
+            let (s, cpu) = (t.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
+            if fastest.as_ref().is_none_or(|b| s < b.0) {
+                fastest = Some((s, cpu, traced));
+            }
         }
-    }
-    let (trace_s, trace_cpu_s, traced) = fastest.expect("TRACE_RUNS > 0");
+        Ok(())
+    };
+    trace_round()?;
 
     // Integration: a seeded random 300×300 slope field.
     let n = INTEGRATE_N;
@@ -241,18 +248,32 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
         "integrate": { "w": n, "h": n, "slopes": "slopes.f64" },
     });
     std::fs::write(wd.join("peers.json"), serde_json::to_vec(&cfg)?)?;
-    let mut cmd = Command::new(&py);
-    cmd.arg(".ci/peers.py").arg(wd);
-    if let Some(l) = libllvm() {
-        cmd.env("DRJIT_LIBLLVM_PATH", l);
-    }
+    // `.ci/peers.py WORK [SECTION…]`: every section when none is named.
+    let run_peers = |sections: &[&str]| -> Res<Value> {
+        let mut cmd = Command::new(&py);
+        cmd.arg(".ci/peers.py").arg(wd).args(sections);
+        if let Some(l) = libllvm() {
+            cmd.env("DRJIT_LIBLLVM_PATH", l);
+        }
+        let status = cmd.status()?;
+        if !status.success() {
+            return Err(format!("{} .ci/peers.py failed: {status}", py.display()).into());
+        }
+        Ok(serde_json::from_slice(&std::fs::read(
+            wd.join("peers-out.json"),
+        )?)?)
+    };
     let t = Instant::now();
-    let status = cmd.status()?;
-    if !status.success() {
-        return Err(format!("{} .ci/peers.py failed: {status}", py.display()).into());
-    }
+    let out = run_peers(&[])?;
     let peers_s = t.elapsed().as_secs_f64();
-    let out: Value = serde_json::from_slice(&std::fs::read(wd.join("peers-out.json"))?)?;
+    // More rounds of the two tracers, alternating, so that a slow spell of this (often
+    // shared) machine falls on both sides: each side's fastest run over all rounds counts.
+    let mut mitsuba = vec![out["raytrace"].clone()];
+    for _ in 1..TRACE_ROUNDS {
+        trace_round()?;
+        mitsuba.push(run_peers(&["raytrace"])?["raytrace"].clone());
+    }
+    let (trace_s, trace_cpu_s, traced) = fastest.expect("TRACE_RUNS > 0");
 
     // Drop-cutter: rates, and agreement where the tool stays inside the tile (outside it
     // glint sees the periodic neighbours, OpenCAMLib the STL's side walls).
@@ -290,18 +311,25 @@ pub(super) fn bench_peers(project: &Project, d: &Design, quick: bool) -> Res<()>
     // Ray tracer.
     let glint_pps = traced.rays as f64 / trace_s;
     let best = |k: &str| -> Res<(f64, f64, f64)> {
-        Ok((
-            num(&out, &["raytrace", k, "paths_per_s"])?,
-            num(&out, &["raytrace", k, "cpu_seconds"])?,
-            num(&out, &["raytrace", k, "reflected"])?,
-        ))
+        let mut b = (0.0, f64::NAN, f64::NAN);
+        for round in &mitsuba {
+            let pps = num(round, &[k, "paths_per_s"])?;
+            if pps > b.0 {
+                b = (
+                    pps,
+                    num(round, &[k, "cpu_seconds"])?,
+                    num(round, &[k, "reflected"])?,
+                );
+            }
+        }
+        Ok(b)
     };
     let (wave, fused) = (best("wavefront")?, best("fused")?);
     let m = if fused.0 >= wave.0 { fused } else { wave };
     let glint_per_cpu = traced.rays as f64 / trace_cpu_s;
     let mitsuba_per_cpu = rays as f64 / m.1;
     println!(
-        "[peers] ray tracer, spiral facets ({} triangles in Mitsuba's 3×3 mesh), normal beam, ≤ {} bounces, {rays} paths: glint {:.2} M paths/s, Mitsuba 3 llvm_ad_rgb {:.2} M/s (wavefront {:.2}, fused {:.2}): {:.2}× (goal ≥ 1×); per CPU-second glint {:.2} M, Mitsuba {:.2} M: {:.2}×; reflected glint {:.4}, Mitsuba {:.4}",
+        "[peers] ray tracer, spiral facets ({} triangles in Mitsuba's 3×3 mesh), normal beam, ≤ {} bounces, {rays} paths, the fastest of {TRACE_ROUNDS} alternating rounds of {TRACE_RUNS} runs each: glint {:.2} M paths/s, Mitsuba 3 llvm_ad_rgb {:.2} M/s (wavefront {:.2}, fused {:.2}): {:.2}× (goal ≥ 1×); per CPU-second glint {:.2} M, Mitsuba {:.2} M: {:.2}×; reflected glint {:.4}, Mitsuba {:.4}",
         num(&out, &["raytrace", "triangles"])?,
         sim.max_bounces,
         glint_pps / 1e6,

@@ -213,14 +213,14 @@ impl Tile for RasterTile<'_> {
     }
 }
 
-/// ⌊x⌋ as a cell index, by truncation corrected for negative x: `f64::floor` is a libm
-/// call on the baseline x86-64 target (no `roundsd`), which LLVM hoists out of any branch
-/// around it, and this runs twice per segment.
+/// ⌊x⌋ as a cell index (saturating, as `x.floor() as i64`), by truncation corrected for
+/// negative x: `f64::floor` is a libm call on the baseline x86-64 target (no `roundsd`),
+/// which LLVM hoists out of any branch around it, and this runs twice per segment.
 #[inline]
 fn cell_index(x: f64) -> i64 {
     let t = x as i64;
     if (t as f64) > x {
-        t - 1
+        t.saturating_sub(1)
     } else {
         t
     }
@@ -388,6 +388,9 @@ mod tests {
             -1e-300,
             29.999999999,
             -7.0,
+            -1e300,
+            1e300,
+            f64::NAN,
         ] {
             assert_eq!(cell_index(x), x.floor() as i64, "{x}");
         }

@@ -9,7 +9,7 @@ use rustfft::num_complex::Complex64;
 use rustfft::FftPlanner;
 
 mod depth;
-pub use depth::{fit_depth, DepthError};
+pub use depth::{fit_depth, fit_depth_by, DepthError, EdgeCost, WallArea};
 
 /// How facet centre heights are found from the slopes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

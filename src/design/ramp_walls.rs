@@ -19,7 +19,7 @@
 //! 1.671° with L1 heights, 1.323° with these; at a raster of half the machine step
 //! 2.442° and 2.132°. The wall area A_v grows (0.042 → 0.049): the price of fewer walls.
 
-use super::integrate::{edge_targets, reweight_edges, weighted_cg};
+use super::integrate::{edge_targets, reweight_edges, weighted_cg, EdgeCost, WallArea};
 use crate::types::{FacetField, SlopeField};
 
 /// φ(x) = d·atan(|x|/d): the as-milled cost of a jump x rendered as a ramp d wide.
@@ -66,6 +66,46 @@ pub fn ramp_wall_cost(facets: &FacetField, ramp_mm: f64) -> f64 {
     let s = facets.facet_size_mm;
     let z: Vec<f64> = facets.z_mm.iter().map(|v| v / s).collect();
     ramp_area(&z, &facets.p, &facets.q, facets.w, ramp_mm / s)
+}
+
+/// The as-milled wall cost for ramps `d` wide (facet units) plus `area_weight` times the
+/// wall area, as the depth fit descends on it (`integrate::fit_depth_by`).
+pub struct RampCost {
+    pub d: f64,
+    pub area_weight: f64,
+}
+
+/// The share of wall area in [`RampCost`] under a binding depth. The band forces walls the
+/// free design did not have, and the ramp cost alone, which saturates, lets them grow
+/// tall. The spiral with `max_depth = 2.0` (w_wall 1), tile seeds 2009, 10 and 3,
+/// iteration 0 of the compensation loop, as-milled W1 and A_v:
+///
+/// | fit | 2009 | 10 | 3 | mean W1 |
+/// |---|---|---|---|---|
+/// | least A_v only | 1.771°, 0.0546 | 1.551°, 0.0380 | 1.719°, 0.0519 | 1.680° |
+/// | then ramp, share 0 | 1.486°, 0.0633 | 1.348°, 0.0445 | 1.410°, 0.0592 | 1.415° |
+/// | then ramp, share 0.3 | 1.483°, 0.0576 | 1.318°, 0.0403 | 1.467°, 0.0545 | 1.423° |
+/// | then ramp, share 1 | 1.541°, 0.0555 | 1.352°, 0.0388 | 1.535°, 0.0527 | 1.476° |
+pub const DEPTH_AREA_WEIGHT: f64 = 0.3;
+
+impl RampCost {
+    /// The cost the depth fit descends on for ramps `d` wide (facet units).
+    pub fn for_depth(d: f64) -> RampCost {
+        RampCost {
+            d,
+            area_weight: DEPTH_AREA_WEIGHT,
+        }
+    }
+}
+
+impl EdgeCost for RampCost {
+    fn cost(&self, field: &SlopeField, z: &[f64]) -> f64 {
+        ramp_area(z, &field.p, &field.q, field.w, self.d) * field.p.len() as f64
+            + self.area_weight * WallArea.cost(field, z)
+    }
+    fn weight(&self, m: f64) -> f64 {
+        (1.0 / (1.0 + (m / self.d).powi(2)) + self.area_weight) / (2.0 * m)
+    }
 }
 
 /// Reweighting rounds at most (the descent stops at the first that does not lower the
@@ -229,6 +269,40 @@ mod tests {
         let l1 = integrate(&f, 2.0, IntegrateMethod::L1);
         let ramp = ramp_heights(&l1, 0.05);
         assert!(surface_metrics(&ramp).a_v < 1e-9);
+    }
+
+    /// Under a binding depth the ramp fit stays inside the band (every corner), keeps the
+    /// slopes, and lowers the as-milled wall cost (measured on the planes) below the
+    /// least-A_v fit it starts from, on an asymmetric tile deeper than it is allowed.
+    #[test]
+    fn depth_fit_for_ramps_stays_in_the_band_and_lowers_their_cost() {
+        use crate::design::integrate::{fit_depth, fit_depth_by};
+        for seed in 0..3 {
+            let (w, h, s, d) = (13, 7, 1.016, 0.0254);
+            let l1 = integrate(&field(w, h, 70 + seed), s, IntegrateMethod::L1);
+            let free = ramp_heights(&l1, d);
+            let limit = 0.6 * (free.top_mm() - free.bottom_mm());
+            let mut by_area = free.clone();
+            assert_eq!(fit_depth(&mut by_area, limit), Ok(true));
+            let mut by_ramp = free.clone();
+            let cost = RampCost::for_depth(d / s);
+            assert_eq!(fit_depth_by(&mut by_ramp, limit, Some(&cost)), Ok(true));
+            assert_eq!((&by_ramp.p, &by_ramp.q), (&free.p, &free.q));
+            let half = s / 2.0;
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for i in 0..w * h {
+                for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                    let z = by_ramp.z_mm[i] + (sx * by_ramp.p[i] + sy * by_ramp.q[i]) * half;
+                    (lo, hi) = (lo.min(z), hi.max(z));
+                }
+            }
+            assert!(hi - lo <= limit, "seed {seed}: {} > {limit}", hi - lo);
+            let (area_fit, ramp_fit) = (brute_cost(&by_area, d), brute_cost(&by_ramp, d));
+            assert!(
+                ramp_fit < 0.97 * area_fit,
+                "seed {seed}: {ramp_fit} vs {area_fit}"
+            );
+        }
     }
 
     #[test]

@@ -13,6 +13,13 @@
 //! least-squares step replaced by projected SOR sweeps inside the box). Both steps only
 //! ever lower A_v from a point inside the band, so the constrained answer is never worse
 //! than the clamp.
+//!
+//! A tool-aware design (issue 12) asks for more: [`fit_depth_by`] then descends, inside the
+//! same box and by the same projected steps, on another edge cost that is concave in the
+//! squared jump (`ramp_walls::RampCost`, the as-milled raster's wall cost), from the
+//! least-A_v heights. Without it the depth fit would undo what `ramp_walls` gathered:
+//! on the spiral with `max_depth = 2.0`, iteration 0's as-milled W1 was 1.747° with the
+//! least-A_v fit and 1.486° with this one.
 
 use super::{descend, edge_l1_cost, edge_targets, reweight_edges};
 use crate::types::{FacetField, SlopeField};
@@ -28,11 +35,44 @@ pub struct DepthError {
     pub max_depth_mm: f64,
 }
 
+/// An edge cost the depth fit descends on: concave in each edge's squared jump, so the
+/// quadratic of weight `weight(m)` at the current jump m majorises it (`reweight_edges`).
+pub trait EdgeCost {
+    /// The whole cost of heights `z` (facet units) on `field`.
+    fn cost(&self, field: &SlopeField, z: &[f64]) -> f64;
+    /// φ'(m)/(2m) for the edge cost φ, at jump m (facet units).
+    fn weight(&self, m: f64) -> f64;
+}
+
+/// A_v: every micron of jump costs the same (`integrate`'s L1 heights).
+pub struct WallArea;
+
+impl EdgeCost for WallArea {
+    fn cost(&self, field: &SlopeField, z: &[f64]) -> f64 {
+        edge_l1_cost(field, z)
+    }
+    fn weight(&self, m: f64) -> f64 {
+        1.0 / (2.0 * m)
+    }
+}
+
 /// Fit the facets within `max_depth_mm` (top − bottom over the facet corners, issue 12):
 /// when deeper, the centre heights are re-solved for the least A_v with every corner inside
 /// one band of that depth (see the module doc). The slopes never change; the walls the
 /// band adds are the price of the depth. Returns whether anything moved; lowest centre at 0.
 pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, DepthError> {
+    fit_depth_by(facets, max_depth_mm, None)
+}
+
+/// [`fit_depth`], then, with `then`, the same box-constrained descent on that cost from
+/// the least-A_v heights (kept only if it lowers it). The A_v fit first, because the
+/// descent on a cost that saturates for tall jumps keeps every jump it starts from that is
+/// already tall: started from the clamp, it would keep the clamp's.
+pub fn fit_depth_by(
+    facets: &mut FacetField,
+    max_depth_mm: f64,
+    then: Option<&dyn EdgeCost>,
+) -> Result<bool, DepthError> {
     let half = facets.facet_size_mm / 2.0;
     let reach: Vec<f64> = (0..facets.z_mm.len())
         .map(|i| (facets.p[i].abs() + facets.q[i].abs()) * half)
@@ -61,12 +101,25 @@ pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, Dep
     let lo: Vec<f64> = reach.iter().map(|r| r / s).collect();
     let hi: Vec<f64> = reach.iter().map(|r| (depth - r) / s).collect();
     let start: Vec<f64> = clamped.iter().map(|z| z / s).collect();
-    let constrained = boxed_l1_heights(&field, &start, &lo, &hi, 60, 400);
-    let z = if edge_l1_cost(&field, &constrained) < edge_l1_cost(&field, &start) {
-        constrained
-    } else {
-        start
+    let descend_on = |cost: &dyn EdgeCost, from: Vec<f64>| -> Vec<f64> {
+        let moved = boxed_heights(
+            &field,
+            &from,
+            (&lo, &hi),
+            (60, 400),
+            |z| cost.cost(&field, z),
+            |m| cost.weight(m),
+        );
+        if cost.cost(&field, &moved) < cost.cost(&field, &from) {
+            moved
+        } else {
+            from
+        }
     };
+    let mut z = descend_on(&WallArea, start);
+    if let Some(cost) = then {
+        z = descend_on(cost, z);
+    }
     let zmin = z.iter().cloned().fold(f64::INFINITY, f64::min);
     for (out, v) in facets.z_mm.iter_mut().zip(&z) {
         *out = (v - zmin) * s;
@@ -118,6 +171,7 @@ fn clamp_into_band(z_mm: &[f64], reach: &[f64], depth: f64) -> Vec<f64> {
 /// coordinate step over-relaxed by ω ∈ (0, 2), then clamped, never raises a convex
 /// quadratic from a feasible point). So no step raises A_v and every iterate stays in
 /// the box. `outer` reweightings, at most `sweeps` sweeps each; fixed sweep order.
+#[cfg(test)]
 pub(crate) fn boxed_l1_heights(
     field: &SlopeField,
     start: &[f64],
@@ -125,6 +179,22 @@ pub(crate) fn boxed_l1_heights(
     hi: &[f64],
     outer: usize,
     sweeps: usize,
+) -> Vec<f64> {
+    let cost = |z: &[f64]| WallArea.cost(field, z);
+    boxed_heights(field, start, (lo, hi), (outer, sweeps), cost, |m| {
+        WallArea.weight(m)
+    })
+}
+
+/// [`boxed_l1_heights`] for any edge cost that is concave in the squared jump: `weight(m)`
+/// is the majorising quadratic's weight at jump m (φ'(m)/(2m)), `cost` the whole cost.
+pub(crate) fn boxed_heights(
+    field: &SlopeField,
+    start: &[f64],
+    (lo, hi): (&[f64], &[f64]),
+    (outer, sweeps): (usize, usize),
+    cost: impl Fn(&[f64]) -> f64,
+    weight: impl Fn(f64) -> f64,
 ) -> Vec<f64> {
     const OMEGA: f64 = 1.8;
     let (w, h) = (field.w, field.h);
@@ -142,35 +212,30 @@ pub(crate) fn boxed_l1_heights(
     let up = |i: usize| if i + w >= n { i + w - n } else { i + w };
     let down = |i: usize| if i < w { i + n - w } else { i - w };
     let (mut wx, mut wy) = (vec![0.0; n], vec![0.0; n]);
-    descend(
-        z,
-        outer,
-        |z| edge_l1_cost(field, z),
-        |z| {
-            reweight_edges(field, z, &gx, &gy, &mut wx, &mut wy, |m| 1.0 / (2.0 * m));
-            let mut z = z.to_vec();
-            for _ in 0..sweeps {
-                let mut moved = 0.0f64;
-                for i in 0..n {
-                    let (r, l, u, d) = (right(i), left(i), up(i), down(i));
-                    // Edges i→r, l→i, i→u, d→i: each wants z_head − z_tail = g.
-                    let num = wx[i] * (z[r] - gx[i])
-                        + wx[l] * (z[l] + gx[l])
-                        + wy[i] * (z[u] - gy[i])
-                        + wy[d] * (z[d] + gy[d]);
-                    let den = wx[i] + wx[l] + wy[i] + wy[d];
-                    let target = num / den;
-                    let new = (z[i] + OMEGA * (target - z[i])).clamp(lo[i], hi[i]);
-                    moved = moved.max((new - z[i]).abs());
-                    z[i] = new;
-                }
-                if moved < 1e-10 {
-                    break;
-                }
+    descend(z, outer, cost, |z| {
+        reweight_edges(field, z, &gx, &gy, &mut wx, &mut wy, &weight);
+        let mut z = z.to_vec();
+        for _ in 0..sweeps {
+            let mut moved = 0.0f64;
+            for i in 0..n {
+                let (r, l, u, d) = (right(i), left(i), up(i), down(i));
+                // Edges i→r, l→i, i→u, d→i: each wants z_head − z_tail = g.
+                let num = wx[i] * (z[r] - gx[i])
+                    + wx[l] * (z[l] + gx[l])
+                    + wy[i] * (z[u] - gy[i])
+                    + wy[d] * (z[d] + gy[d]);
+                let den = wx[i] + wx[l] + wy[i] + wy[d];
+                let target = num / den;
+                let new = (z[i] + OMEGA * (target - z[i])).clamp(lo[i], hi[i]);
+                moved = moved.max((new - z[i]).abs());
+                z[i] = new;
             }
-            z
-        },
-    )
+            if moved < 1e-10 {
+                break;
+            }
+        }
+        z
+    })
 }
 
 #[cfg(test)]

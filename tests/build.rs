@@ -556,9 +556,9 @@ fn roughing_passes_come_before_the_finish_and_stay_above_it() {
 #[test]
 fn export_sim_writes_the_traced_surfaces_and_the_exit_distributions() {
     let ws = Workspace::new();
-    // Tile seed 7: a design whose compensation loop keeps iteration 1 (as-milled W1 2.855°
-    // then 2.433°), so the export's design can be told from the loop's first.
-    let text = small_project("small").replacen("seed = 2009\n", "seed = 7\n", 1);
+    // Tile seed 2: a design whose compensation loop keeps iteration 1 (as-milled W1 2.568°
+    // then 2.533°), so the export's design can be told from the loop's first.
+    let text = small_project("small").replacen("seed = 2009\n", "seed = 2\n", 1);
     let p = ws.write("projects/small.toml", &text);
     assert_eq!(build_json(&p, &[], &[]).code, 0);
     let out = ws.path().join("xchk");

@@ -176,12 +176,20 @@ fn reported_energies_equal_a_recomputation_from_the_arrangement() {
         );
         assert_eq!(v, m["V_count"].as_u64().unwrap(), "{name}: V");
         // Tool-aware (the default): E also holds w_tool · T / (w·h)², T the mis-cut width
-        // the report measures with the tool (issue 12); no example sets w_tool (0.3).
+        // the report measures with the tool, its wall feet counted w_wall times (issue 12);
+        // no example sets w_tool (0.3) or w_wall (1.5).
         let n = r["arrangement"]["p"].as_array().unwrap();
         let wh = (n.len() * n[0].as_array().unwrap().len()) as f64;
         let tool_part = match &r["tool_aware"]["on"] {
             Value::Null => 0.0,
-            on => 0.3 * on["tool_miscut"].as_f64().unwrap() / (wh * wh),
+            on => {
+                let (all, feet) = (
+                    on["tool_miscut"].as_f64().unwrap(),
+                    on["tool_wall_foot"].as_f64().unwrap(),
+                );
+                assert!(feet >= 0.0 && feet <= all, "{name}: feet {feet} of {all}");
+                0.3 * (all - feet + 1.5 * feet) / (wh * wh)
+            }
         };
         assert!(
             close(e + tool_part, m["E"].as_f64().unwrap()),

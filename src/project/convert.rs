@@ -116,6 +116,25 @@ impl MaterialDef {
 /// W1 1.345° against 1.337°, central excess 0.00257 against 0.00314.)
 pub const DEFAULT_W_TOOL: f64 = 0.3;
 
+/// The tool term's wall weight (`w_wall`, issue 12), measured as `w_tool` was: as-milled
+/// W1 of the spiral, the iteration the compensation loop keeps, at tile seeds 2009, 10, 3:
+///
+/// | w_wall | 2009 | 10 | 3 | mean | A_v | V |
+/// |---|---|---|---|---|---|---|
+/// | 1 | 1.071° | 1.074° | 1.116° | 1.087° | 0.039–0.045 | 230–263 |
+/// | 1.5 | 0.975° | 1.062° | 1.142° | 1.060° | 0.032–0.037 | 234–240 |
+/// | 2 | 0.897° | 1.035° | 1.082° | 1.005° | 0.035–0.036 | 209–246 |
+/// | 3 | 1.000° | 1.029° | 1.093° | 1.041° | 0.030–0.036 | 247–288 |
+/// | 5 | 1.013° | 1.034° | 1.125° | 1.057° | 0.034–0.035 | 300–355 |
+/// | 10 | 1.160° | 1.100° | 1.174° | 1.145° | 0.037–0.039 | 370–405 |
+///
+/// At seeds 7, 42 and 100, 1 against 1.5: 1.093°, 1.050°, 1.150° against 0.970°, 1.012°,
+/// 1.261°; with `max_depth = 2.0`, over all six seeds, a mean of 1.323° against 1.285°.
+/// So 1.5 is 2–3 % better on average, about the spread between seeds. 2 is better still
+/// on the 30×30 tile, but raises the 300×300 tile's valleys per edge to 0.134, 15 % above
+/// the 30×30 spiral's 0.116, outside issue 14's 10 % (`glint bench scale`; 1.5: −8.0 %).
+pub const DEFAULT_W_WALL: f64 = 1.5;
+
 impl ArrangementDef {
     /// Annealing weights: glint's defaults where the file sets nothing.
     pub fn weights(&self) -> arrange::Weights {
@@ -131,6 +150,7 @@ impl ArrangementDef {
         arrange::Weights {
             tool: Some(arrange::ToolTerm {
                 weight: self.w_tool.unwrap_or(DEFAULT_W_TOOL),
+                wall_weight: self.w_wall.unwrap_or(DEFAULT_W_WALL),
                 section: arrange::ToolSection::of(tool, facet_size_mm),
             }),
             ..self.weights()

@@ -578,6 +578,7 @@ fn merge_arrangement(base: &mut ArrangementDef, over: &ArrangementDef) {
     take!(
         w_v,
         w_tool,
+        w_wall,
         sweeps,
         t_start,
         t_end,

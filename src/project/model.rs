@@ -556,6 +556,12 @@ pub struct ArrangementDef {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.0, max = 10.0))]
     pub w_tool: Option<f64>,
+    /// How much a unit of wall foot (the corner the tool cannot enter) weighs in the tool
+    /// term against a unit of V strip (default 1.5: the foot's light lands far outside the
+    /// target, the strip's in its centre).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 100.0))]
+    pub w_wall: Option<f64>,
     /// Sweeps (w·h proposals each) per restart.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 1, max = 100000))]

@@ -323,6 +323,9 @@ pub struct Variant {
     /// Mis-cut width the tool leaves, summed over the edges (facet units; the energy's T,
     /// measured with the tool whether or not the arrangement knew it).
     pub tool_miscut: f64,
+    /// The wall feet's part of `tool_miscut` (the rest is V strips); the tool-aware energy
+    /// counts it `w_wall` times.
+    pub tool_wall_foot: f64,
     /// Domes per side of the ordered start.
     pub domes: u32,
 }

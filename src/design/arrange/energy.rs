@@ -41,8 +41,9 @@ pub struct Energies {
     pub i: f64,
     /// Raw valley count (V = w_V · v_count).
     pub v_count: u64,
-    /// Mis-cut width summed over the edges, facet units (0 when tool-blind; see
-    /// `tool_energy`): T, entering E as `weight · T`.
+    /// Mis-cut width summed over the edges, facet units, the wall foot counted
+    /// `wall_weight` times (0 when tool-blind; see `tool_energy`): T, entering E as
+    /// `weight · T`.
     pub t: f64,
     pub e: f64,
 }
@@ -62,8 +63,8 @@ pub fn energies(field: &SlopeField, weights: &Weights) -> Energies {
             c += 0.25 * (q[r] - q[i]).powi(2) + 0.25 * (p[u] - p[i]).powi(2);
             v_count += u64::from(p[r] > p[i]) + u64::from(q[u] > q[i]);
             if let Some(tool) = &weights.tool {
-                t += tool.section.edge_width(p[i], p[r], q[i], q[r])
-                    + tool.section.edge_width(q[i], q[u], p[i], p[u]);
+                t += tool.weighted_width(p[i], p[r], q[i], q[r])
+                    + tool.weighted_width(q[i], q[u], p[i], p[u]);
             }
         }
     }
@@ -362,8 +363,14 @@ mod tests {
                 }
                 if let Some(tool) = &wts.tool {
                     let (o, r, u) = (f.idx(x, y), f.idx(x + 1, y), f.idx(x, y + 1));
-                    t += tool.weight * tool.section.edge_width(f.p[o], f.p[r], f.q[o], f.q[r]);
-                    t += tool.weight * tool.section.edge_width(f.q[o], f.q[u], f.p[o], f.p[u]);
+                    // Strip across the edge, foot of the mean step along it, weighted.
+                    let sec = &tool.section;
+                    let width = |s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64| {
+                        sec.v_strip_width(s_lo, s_hi)
+                            + tool.wall_weight * sec.wall_foot_width((t_hi - t_lo) / 4.0)
+                    };
+                    t += tool.weight * width(f.p[o], f.p[r], f.q[o], f.q[r]);
+                    t += tool.weight * width(f.q[o], f.q[u], f.p[o], f.p[u]);
                 }
             }
         }
@@ -405,6 +412,7 @@ mod tests {
             w_v,
             tool: Some(ToolTerm {
                 weight: 0.03,
+                wall_weight: 2.5,
                 section,
             }),
         }

@@ -516,6 +516,7 @@ fn polish(run: &mut Run, weights: &Weights, progress: &Progress) -> Result<(), C
 pub(super) fn spiral_tool_term(mm: f64) -> ToolTerm {
     ToolTerm {
         weight: 0.3,
+        wall_weight: 2.0,
         section: ToolSection::of(&crate::machining::bench::spiral_tool(), mm),
     }
 }
@@ -770,6 +771,7 @@ mod tests {
         let tool = crate::machining::bench::spiral_tool();
         let term = |mm: f64, weight: f64| ToolTerm {
             weight,
+            wall_weight: 2.0,
             section: ToolSection::of(&tool, mm),
         };
         let mfd = spiral(256);

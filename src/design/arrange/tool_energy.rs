@@ -24,10 +24,16 @@ pub enum ToolSection {
     Ball { radius: f64 },
 }
 
-/// The tool term of the arrangement energy: E gains `weight · Σ_edges miscut width`.
+/// The tool term of the arrangement energy: E gains `weight · Σ_edges (V strip width +
+/// wall_weight · wall foot width)`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ToolTerm {
     pub weight: f64,
+    /// What a unit of wall foot costs against a unit of V strip. The strip is flat and
+    /// sends its light to the centre, the foot is as steep as the flank and, with the
+    /// ramp one raster sample wide that the as-milled surface renders at every wall, sends
+    /// it far outside the target, so it weighs more in the as-milled W1 (1: the area alone).
+    pub wall_weight: f64,
     pub section: ToolSection,
 }
 
@@ -141,10 +147,17 @@ impl ToolSection {
 }
 
 impl ToolTerm {
-    /// `weight ·` [`ToolSection::edge_width`].
+    /// `weight ·` [`ToolTerm::weighted_width`].
     #[inline]
     pub fn edge(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> f64 {
-        self.weight * self.section.edge_width(s_lo, s_hi, t_lo, t_hi)
+        self.weight * self.weighted_width(s_lo, s_hi, t_lo, t_hi)
+    }
+
+    /// [`ToolSection::edge_width`] with the wall foot counted `wall_weight` times.
+    #[inline]
+    pub fn weighted_width(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> f64 {
+        self.section.v_strip_width(s_lo, s_hi)
+            + self.wall_weight * self.section.wall_foot_width(0.25 * (t_hi - t_lo))
     }
 }
 

@@ -346,8 +346,9 @@ impl Stage for ArrangeStage {
     // (issue 14). 8: with max_depth, the candidate (dome count, seed) whose depth-fitted
     // heights have the least A_v (issue 12). 9: the default schedule is 0.7× as hot
     // (0.007 → 0.0014), and blocks anneal at 0.7× of it (issue 12). 10: blocks price the
-    // tool as on 1.016 mm facets, like the temperature probe (issue 14).
-    const VERSION: u32 = 10;
+    // tool as on 1.016 mm facets, like the temperature probe (issue 14). 11: the tool
+    // term's wall foot weighs `w_wall` (issue 12).
+    const VERSION: u32 = 11;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -455,7 +456,8 @@ impl Stage for IntegrateStage {
     // Hermitian half of the columns (issue 14): the same heights up to rounding (~1e-15).
     // 4: max_depth is a constraint of the L1 solve, not a clamp after it (issue 12).
     // 5: tool-aware heights minimise the as-milled wall cost (issue 12, `ramp_walls`).
-    const VERSION: u32 = 5;
+    // 6: and again inside a binding max_depth, after the least-A_v fit (issue 12).
+    const VERSION: u32 = 6;
     type Params = IntegrateParams;
     type Inputs<'a> = IntegrateIn<'a>;
     type Output = Integrated;
@@ -472,7 +474,14 @@ impl Stage for IntegrateStage {
             facets = ramp_walls::ramp_heights(&facets, raster.step_mm());
         }
         if let Some(max_depth) = *p.max_depth {
-            integrate::fit_depth(&mut facets, max_depth).map_err(|e| StageError::Setting {
+            // Tool-aware: within the band, the heights for the as-milled raster again.
+            let ramp = (p.ramp.as_ref()).map(|r| ramp_walls::RampCost::for_depth(r.step_mm() / s));
+            let fitted = integrate::fit_depth_by(
+                &mut facets,
+                max_depth,
+                ramp.as_ref().map(|r| r as &dyn integrate::EdgeCost),
+            );
+            fitted.map_err(|e| StageError::Setting {
                 key: p.max_depth.key.clone(),
                 message: e.to_string(),
             })?;

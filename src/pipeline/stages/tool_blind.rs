@@ -80,11 +80,20 @@ pub fn variant(
     let weights = Weights {
         tool: Some(ToolTerm {
             weight: 1.0,
+            wall_weight: 1.0,
             section: ToolSection::of(&tool, integrated.facets.facet_size_mm),
         }),
         ..Weights::default()
     };
     let measured = crate::design::arrange::energies(&arranged.annealed.field, &weights);
+    let strips_only = Weights {
+        tool: weights.tool.map(|t| ToolTerm {
+            wall_weight: 0.0,
+            ..t
+        }),
+        ..weights
+    };
+    let strips = crate::design::arrange::energies(&arranged.annealed.field, &strips_only);
     rm::Variant {
         designed: fidelity(simulate, w1.simulate_deg),
         milled: fidelity(simulate_milled, w1.simulate_milled_deg),
@@ -93,6 +102,7 @@ pub fn variant(
         a_v: integrated.metrics.a_v,
         v_count: integrated.metrics.v_count,
         tool_miscut: measured.t,
+        tool_wall_foot: measured.t - strips.t,
         domes: arranged.domes,
     }
 }
@@ -123,7 +133,8 @@ pub(crate) fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::
 
 impl Stage for ToolBlindStage {
     const NAME: &'static str = "tool-blind";
-    const VERSION: u32 = 1;
+    // 2: each variant also reports the wall feet's part of the mis-cut (issue 12).
+    const VERSION: u32 = 2;
     type Params = ToolBlindParams;
     // (w1-to-target of the same chain, so the fidelity fields match `fidelity`'s.)
     type Inputs<'a> = ToolBlindIn<'a>;

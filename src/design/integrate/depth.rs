@@ -18,8 +18,9 @@
 //! same box and by the same projected steps, on another edge cost that is concave in the
 //! squared jump (`ramp_walls::RampCost`, the as-milled raster's wall cost), from the
 //! least-A_v heights. Without it the depth fit would undo what `ramp_walls` gathered:
-//! on the spiral with `max_depth = 2.0`, iteration 0's as-milled W1 was 1.747° with the
-//! least-A_v fit and 1.486° with this one.
+//! on the spiral with `max_depth = 2.0` (tile seed 2009, w_wall 1), iteration 0's
+//! as-milled W1 was 1.771° with the least-A_v fit alone and 1.483° with this one
+//! (`ramp_walls::DEPTH_AREA_WEIGHT` has the other seeds).
 
 use super::{descend, edge_l1_cost, edge_targets, reweight_edges};
 use crate::types::{FacetField, SlopeField};
@@ -66,8 +67,9 @@ pub fn fit_depth(facets: &mut FacetField, max_depth_mm: f64) -> Result<bool, Dep
 
 /// [`fit_depth`], then, with `then`, the same box-constrained descent on that cost from
 /// the least-A_v heights (kept only if it lowers it). The A_v fit first, because the
-/// descent on a cost that saturates for tall jumps keeps every jump it starts from that is
-/// already tall: started from the clamp, it would keep the clamp's.
+/// descent on a cost that saturates for tall jumps keeps the tall jumps it starts from:
+/// from the clamp it kept more wall area on the spiral (A_v 0.0655 against 0.0633, for
+/// the same as-milled W1).
 pub fn fit_depth_by(
     facets: &mut FacetField,
     max_depth_mm: f64,

@@ -761,8 +761,8 @@ mod tests {
                 .collect()
         };
         // GLINT_SCALE_FACET_MM="1.016,0.254": tool-aware weights and schedule (the spiral's
-        // 38° cone with a 0.1 mm tip, the default tool weight) at these facet sizes, one per
-        // side; else tool-blind.
+        // 38° cone with a 0.1 mm tip, the default tool and wall weights) at these facet
+        // sizes, one per side; else tool-blind.
         let facet_mm: Vec<f64> = std::env::var("GLINT_SCALE_FACET_MM")
             .unwrap_or_default()
             .split(',')
@@ -771,7 +771,7 @@ mod tests {
         let tool = crate::machining::bench::spiral_tool();
         let term = |mm: f64, weight: f64| ToolTerm {
             weight,
-            wall_weight: 2.0,
+            wall_weight: 1.5, // project::convert::DEFAULT_W_WALL
             section: ToolSection::of(&tool, mm),
         };
         let mfd = spiral(256);

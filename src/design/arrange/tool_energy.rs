@@ -142,7 +142,17 @@ impl ToolSection {
     /// linear in the step, so that mean is exact; for a ball it is the foot of the mean step.
     #[inline]
     pub fn edge_width(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> f64 {
-        self.v_strip_width(s_lo, s_hi) + self.wall_foot_width(0.25 * (t_hi - t_lo))
+        let (strip, foot) = self.edge_parts(s_lo, s_hi, t_lo, t_hi);
+        strip + foot
+    }
+
+    /// The two parts of [`ToolSection::edge_width`]: (V strip, wall foot).
+    #[inline]
+    pub fn edge_parts(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> (f64, f64) {
+        (
+            self.v_strip_width(s_lo, s_hi),
+            self.wall_foot_width(0.25 * (t_hi - t_lo)),
+        )
     }
 }
 
@@ -156,8 +166,8 @@ impl ToolTerm {
     /// [`ToolSection::edge_width`] with the wall foot counted `wall_weight` times.
     #[inline]
     pub fn weighted_width(&self, s_lo: f64, s_hi: f64, t_lo: f64, t_hi: f64) -> f64 {
-        self.section.v_strip_width(s_lo, s_hi)
-            + self.wall_weight * self.section.wall_foot_width(0.25 * (t_hi - t_lo))
+        let (strip, foot) = self.section.edge_parts(s_lo, s_hi, t_lo, t_hi);
+        strip + self.wall_weight * foot
     }
 }
 

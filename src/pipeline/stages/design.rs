@@ -475,7 +475,10 @@ impl Stage for IntegrateStage {
         }
         if let Some(max_depth) = *p.max_depth {
             // Tool-aware: within the band, the heights for the as-milled raster again.
-            let ramp = (p.ramp.as_ref()).map(|r| ramp_walls::RampCost::for_depth(r.step_mm() / s));
+            let ramp = p
+                .ramp
+                .as_ref()
+                .map(|r| ramp_walls::RampCost::for_depth(r.step_mm() / s));
             let fitted = integrate::fit_depth_by(
                 &mut facets,
                 max_depth,

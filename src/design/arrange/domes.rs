@@ -122,15 +122,41 @@ pub fn domes_for_depth(
     })
 }
 
+/// One arrangement `anneal_within_depth` tries: the whole tile from k×k ordered domes, or
+/// k×k blocks each annealed as its own cyclic tile (`blocks::anneal_blocks`).
+#[derive(Clone, Copy)]
+enum Candidate {
+    Domes(u32),
+    Blocks(u32),
+}
+
+/// The fewest facets a side of a block `anneal_within_depth` tries: a cyclic block needs
+/// room for its dome's rows to fall and turn back (the spiral's, measured, are 10 and 15).
+const MIN_BLOCK_SIDE: u32 = 8;
+
 /// A depth-bounded arrangement (issue 12). The annealing's energy cannot see the depth,
 /// and the walls the depth then costs vary widely from one start to the next. So the dome
 /// count whose ordered start fits (`domes_for_depth`, or the most tried) and one fewer are
 /// both annealed — the integration fits the depth itself now, and the annealing flattens
 /// a start: on the spiral within 2 mm two domes end 2.40 mm deep free and three 2.55 mm,
-/// A_v 0.0515 against 0.0563 once fitted — and the one whose L1 heights, fitted within
-/// the depth, have the least A_v is kept (the larger count on ties). Deterministic.
-/// Returns the arrangement and its dome count. Tiles of two or more 30×30 blocks (each
-/// block a dome, issue 14) anneal once, from `domes_for_depth`'s count.
+/// A_v 0.0515 against 0.0563 once fitted — and so are the same counts as k×k blocks, each
+/// annealed as its own cyclic tile (`blocks::anneal_blocks`, at least [`MIN_BLOCK_SIDE`]
+/// facets a side). The one whose L1 heights, fitted within the depth, have the least A_v
+/// is kept (the earlier candidate on ties: domes before blocks, the larger count first).
+/// Deterministic. Returns the arrangement and its dome count (a block is one dome).
+/// Tiles of two or more 30×30 blocks (issue 14) anneal once, from `domes_for_depth`'s
+/// count.
+///
+/// Why blocks: a whole-tile anneal does not keep its start's depth (the tool-aware
+/// spiral's 4×4 domes end 3.3 mm deep free), a block's cyclic closure does. Measured with
+/// `domes_harness` (spiral samples, tool-aware, within 2.0 mm; tile seeds 2009, 10, 3):
+/// 2×2 blocks end 2.10, 2.14 and 2.13 mm deep free, A_v 0.0363, 0.0372, 0.0391 once
+/// fitted, with 297, 306 and 294 valleys; 3×3 blocks 1.46 mm, A_v 0.0388, 0.0375, 0.0385,
+/// 309–358 valleys; 2×2 domes A_v 0.0726, 0.0792, 0.0599 and 3×3 domes 0.0630, 0.0492,
+/// 0.0479. As built (`max_depth = 2.0`, iteration 0 of the compensation loop) the
+/// spiral's A_v went from 0.0656, 0.0535, 0.0558 to 0.0382, 0.0367, 0.0392 and its
+/// as-milled W1 from 1.571°, 1.472°, 1.411° to 1.482°, 1.409°, 1.472°: the blocks' seams
+/// cost valleys (the tip's strip) what the domes' fitted walls cost in feet.
 ///
 /// Also tried on the spiral: each count from two seeds (lower A_v on average over six
 /// tile seeds, but the tile's own seed won on the spiral, at twice the time), and 0.7× or
@@ -157,26 +183,52 @@ pub fn anneal_within_depth(
     );
     let k0 = fits.map_or((w.min(h) / 4).max(1) as u32, |(k, _)| k);
     // Tiles arranged block by block (issue 14) cost 100 times as much: one candidate.
-    let fewest = if super::blocks::plan(w, h, 1).is_some() {
-        k0
-    } else {
+    let whole = super::blocks::plan(w, h, 1).is_none();
+    let fewest = if whole {
         k0.saturating_sub(1).max(1)
+    } else {
+        k0
     };
-    // The fitting count first, so a tie keeps it.
-    let candidates: Vec<u32> = (fewest..=k0).rev().collect();
+    // The fitting count first, so a tie keeps it; then the same counts as blocks.
+    let mut candidates: Vec<Candidate> = (fewest..=k0).rev().map(Candidate::Domes).collect();
+    if whole {
+        candidates.extend(
+            (fewest.max(2)..=k0)
+                .rev()
+                .filter(|&k| (w.min(h) as u32) >= MIN_BLOCK_SIDE * k)
+                .map(Candidate::Blocks),
+        );
+    }
     let total = candidates.len() as f64;
     let mut best: Option<(f64, Annealed, u32)> = None;
-    for (c, &k) in candidates.iter().enumerate() {
+    for (c, &candidate) in candidates.iter().enumerate() {
         let report = |f: f64| (progress.report)((c as f64 + f) / total);
         let part = Progress {
             cancel: progress.cancel,
             report: &report,
         };
-        let sc = Schedule {
-            domes: k,
-            ..*schedule
+        let (a, k) = match candidate {
+            Candidate::Domes(k) => {
+                let sc = Schedule {
+                    domes: k,
+                    ..*schedule
+                };
+                (anneal(samples, w, h, weights, &sc, seed, &part)?, k)
+            }
+            Candidate::Blocks(k) => {
+                let k_us = k as usize;
+                let a = super::blocks::anneal_blocks(
+                    samples,
+                    (w, h),
+                    (k_us, k_us),
+                    weights,
+                    schedule,
+                    seed,
+                    &part,
+                )?;
+                (a, k)
+            }
         };
-        let a = anneal(samples, w, h, weights, &sc, seed, &part)?;
         let mut f = integrate(&a.field, facet_size_mm, IntegrateMethod::L1);
         // The stage refuses a sample too steep for the depth before it anneals.
         let a_v = match fit_depth(&mut f, max_depth_mm) {
@@ -303,6 +355,85 @@ mod tests {
         assert_eq!(got, want);
     }
 
+    /// On a tile with room for blocks, the depth-bounded arrangement keeps exactly the
+    /// least wall, once fitted within the depth, of the dome starts and the k×k cyclic
+    /// blocks (off-centre, asymmetric samples on an oblong tile). On these samples the
+    /// candidates are within 6 % of each other and a dome start wins; on the spiral the
+    /// blocks win by 40 % (`domes_harness`, `anneal_within_depth`'s doc).
+    #[test]
+    fn depth_bounded_arrangement_tries_blocks() {
+        use crate::design::arrange::{anneal, blocks::anneal_blocks, Schedule, Weights};
+        use crate::types::no_progress;
+        let (w, h) = (26, 18);
+        // A sunflower over an off-centre annulus of slopes, like a sampling of a spiral's
+        // ring (uniform random slopes close no row and need walls anyway).
+        let n = w * h;
+        let samples = Samples {
+            slopes: (0..n)
+                .map(|k| {
+                    let r = 0.1 + 0.2 * ((k as f64 + 0.5) / n as f64).sqrt();
+                    let t = k as f64 * 2.399_963;
+                    [0.04 + r * t.cos(), -0.02 + 0.8 * r * t.sin()]
+                })
+                .collect(),
+        };
+        let schedule = Schedule {
+            sweeps: 1500,
+            restarts: 1,
+            ..Default::default()
+        };
+        let weights = Weights::default();
+        let one = integrate(
+            &start_field(&random_arrangement(&samples, w, h, 0), 1),
+            0.9,
+            IntegrateMethod::LeastSquares,
+        );
+        let limit = 0.42 * (one.top_mm() - one.bottom_mm());
+        let fitted_a_v = |a: &Annealed| {
+            let mut f = integrate(&a.field, 0.9, IntegrateMethod::L1);
+            fit_depth(&mut f, limit).unwrap();
+            assert!(f.top_mm() - f.bottom_mm() <= limit);
+            surface_metrics(&f).a_v
+        };
+        let (k0, _) =
+            domes_for_depth(&samples, w, h, 0.9, limit, IntegrateMethod::LeastSquares).unwrap();
+        let counts = (k0.saturating_sub(1).max(1))..=k0;
+        let domes: Vec<f64> = counts
+            .clone()
+            .map(|k| {
+                let sc = Schedule {
+                    domes: k,
+                    ..schedule
+                };
+                fitted_a_v(&no_progress(|p| anneal(&samples, w, h, &weights, &sc, 5, p)).unwrap())
+            })
+            .collect();
+        let blocks: Vec<f64> = counts
+            .filter(|&k| k >= 2 && h as u32 >= MIN_BLOCK_SIDE * k)
+            .map(|k| {
+                let k = k as usize;
+                fitted_a_v(
+                    &no_progress(|p| {
+                        anneal_blocks(&samples, (w, h), (k, k), &weights, &schedule, 5, p)
+                    })
+                    .unwrap(),
+                )
+            })
+            .collect();
+        assert!(!blocks.is_empty(), "k0 {k0}");
+        let least = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let (a, _) = no_progress(|p| {
+            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, p)
+        })
+        .unwrap();
+        let kept = fitted_a_v(&a);
+        assert_eq!(
+            kept,
+            least(&domes).min(least(&blocks)),
+            "{domes:?} {blocks:?}"
+        );
+    }
+
     /// What `max_depth = 2.0` costs the spiral: the pipeline's 900 samples, tool-aware as
     /// the stage arranges them, from k×k domes at a temperature scale, integrated (L1) and
     /// fitted within the depth.
@@ -347,6 +478,31 @@ mod tests {
                 );
             }
             return;
+        }
+        for k in list("GLINT_DOMES_BLOCKS", "") {
+            for seed in list("GLINT_DOMES_SEEDS", "2009") {
+                let k = k as usize;
+                let a = no_progress(|p| {
+                    super::super::blocks::anneal_blocks(
+                        &s,
+                        (30, 30),
+                        (k, k),
+                        &wts,
+                        &schedule,
+                        seed as u64,
+                        p,
+                    )
+                })
+                .unwrap();
+                let mut f = integrate(&a.field, 1.016, IntegrateMethod::L1);
+                let free = surface_metrics(&f);
+                fit_depth(&mut f, depth).unwrap();
+                let m = surface_metrics(&f);
+                println!(
+                    "blocks {k} seed {seed}: free A_v {:.4} depth {:.3}; fitted A_v {:.4} depth {:.4}; V {}",
+                    free.a_v, free.depth_mm, m.a_v, m.depth_mm, m.v_count
+                );
+            }
         }
         for k in list("GLINT_DOMES", "3") {
             for ts in list("GLINT_DOMES_TSCALE", "1") {

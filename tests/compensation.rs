@@ -1,5 +1,5 @@
 //! Issue 12, item 2: the compensation loop. It keeps the iteration whose as-milled exact W1
-//! to the reference is lowest among those whose designed A_v stays within 3 % of iteration
+//! to the reference is lowest among those whose designed A_v stays within 10 % of iteration
 //! 0's (issues 12, 14), runs every step as a keyed stage (a second build is all
 //! fresh) and is deterministic (a cold build elsewhere, on one thread, gives the same bytes).
 
@@ -36,10 +36,10 @@ fn the_loop_keeps_its_best_iteration_and_is_incremental_and_deterministic() {
         .iter()
         .map(|s| s["w1_exact_deg"].as_f64().unwrap())
         .collect();
-    // An iteration may be kept only if its designed A_v is within 3 % of iteration 0's;
+    // An iteration may be kept only if its designed A_v is within 10 % of iteration 0's;
     // the kept one is the lowest W1 of those.
     let a_v = |k: usize| steps[k]["A_v"].as_f64().unwrap();
-    let keeps = |k: usize| a_v(k) <= a_v(0) * 1.03;
+    let keeps = |k: usize| a_v(k) <= a_v(0) * 1.10;
     let chosen = c["chosen"].as_u64().unwrap() as usize;
     assert!(keeps(chosen), "{c}");
     assert!((0..=run).all(|k| !keeps(k) || w1[k] >= w1[chosen]), "{c}");

@@ -162,8 +162,18 @@ fn figures(w: &Wire, it: &Measured) -> Result<Option<rm::CompensationStep>, Tile
 }
 
 /// How much more wall area (A_v) than iteration 0's a kept iteration's designed surface
-/// may have, relative. `brushed` keeps its iteration 1 (A_v −12 %, as-milled W1 −22 %),
-/// the 300×300 spiral of `glint bench scale` does not (A_v +14 %).
+/// may have, relative: the 10 % issue 14 allows the 300×300 tile against the 30×30 one.
+/// `brushed` keeps its iteration 1 (A_v −12 %, as-milled W1 −22 %). The 300×300 spiral of
+/// `glint bench scale` did not at 3 % (A_v +14 % at arrange version 8); at 10 % it keeps
+/// its iteration 1, A_v 0.0393 against the 30×30 spiral's 0.0365 (+7.8 %, valleys per
+/// edge −6.6 %), inside issue 14's bound.
+///
+/// It was 3 % until the depth-bounded arrangement tried blocks (issue 12). The spiral's
+/// iteration 1 then lowered the as-milled W1 by 12–17 % for 5–9 % more A_v, and was
+/// dropped: with `max_depth = 2.0`, tile seeds 2009 and 10, 1.482° → 1.303° (A_v 0.0382 →
+/// 0.0410) and 1.409° → 1.163° (0.0367 → 0.0401); free, seed 100, 1.261° → 1.020° (0.0384
+/// → 0.0404). Seed 3's free iteration 1 (1.142° → 1.027° for A_v 0.0324 → 0.0438, +35 %)
+/// is still dropped.
 ///
 /// The valley count is not held to iteration 0's (it was, to 3 %, before issue 12's last
 /// step): a valley costs light through the tip's flat strip, which the as-milled W1 already
@@ -172,7 +182,7 @@ fn figures(w: &Wire, it: &Measured) -> Result<Option<rm::CompensationStep>, Tile
 /// as-milled W1 1.071° against 1.212° and A_v 0.0388 against 0.0402. The as-milled central
 /// excess is no guard either: at the spiral's 200,000 rays its noise is about 1e-4
 /// (√(0.0021/200000)), the size of the difference between iterations (0.00138 and 0.00148).
-const DESIGN_TOLERANCE: f64 = 0.03;
+const DESIGN_TOLERANCE: f64 = 0.10;
 
 /// Whether `next` improves on the best as-milled W1 so far while its designed A_v stays
 /// within [`DESIGN_TOLERANCE`] of `start`'s (iteration 0's).
@@ -201,7 +211,7 @@ pub(super) fn design_loop(
     };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
-        criterion: "as-milled w1_exact_deg to the reference, the designed A_v within 3 % \
+        criterion: "as-milled w1_exact_deg to the reference, the designed A_v within 10 % \
                     of iteration 0's"
             .into(),
         iterations_run: 0,

@@ -141,22 +141,24 @@ const MIN_BLOCK_SIDE: u32 = 8;
 /// a start: on the spiral within 2 mm two domes end 2.40 mm deep free and three 2.55 mm,
 /// A_v 0.0515 against 0.0563 once fitted — and so are the same counts as k×k blocks, each
 /// annealed as its own cyclic tile (`blocks::anneal_blocks`, at least [`MIN_BLOCK_SIDE`]
-/// facets a side). The one whose L1 heights, fitted within the depth, have the least A_v
-/// is kept (the earlier candidate on ties: domes before blocks, the larger count first).
-/// Deterministic. Returns the arrangement and its dome count (a block is one dome).
-/// Tiles of two or more 30×30 blocks (issue 14) anneal once, from `domes_for_depth`'s
-/// count.
+/// facets a side) and then polished by the whole tile's energy (the seams are other
+/// blocks' wrap-around edges; with `Schedule::polish`). The one whose L1 heights, fitted
+/// within the depth, have the least A_v is kept (the earlier candidate on ties: domes
+/// before blocks, the larger count first). Deterministic. Returns the arrangement and its
+/// dome count (a block is one dome). Tiles of two or more 30×30 blocks (issue 14) anneal
+/// once, from `domes_for_depth`'s count.
 ///
 /// Why blocks: a whole-tile anneal does not keep its start's depth (the tool-aware
 /// spiral's 4×4 domes end 3.3 mm deep free), a block's cyclic closure does. Measured with
 /// `domes_harness` (spiral samples, tool-aware, within 2.0 mm; tile seeds 2009, 10, 3):
-/// 2×2 blocks end 2.10, 2.14 and 2.13 mm deep free, A_v 0.0363, 0.0372, 0.0391 once
-/// fitted, with 297, 306 and 294 valleys; 3×3 blocks 1.46 mm, A_v 0.0388, 0.0375, 0.0385,
-/// 309–358 valleys; 2×2 domes A_v 0.0726, 0.0792, 0.0599 and 3×3 domes 0.0630, 0.0492,
-/// 0.0479. As built (`max_depth = 2.0`, iteration 0 of the compensation loop) the
-/// spiral's A_v went from 0.0656, 0.0535, 0.0558 to 0.0382, 0.0367, 0.0392 and its
-/// as-milled W1 from 1.571°, 1.472°, 1.411° to 1.482°, 1.409°, 1.472°: the blocks' seams
-/// cost valleys (the tip's strip) what the domes' fitted walls cost in feet.
+/// 2×2 domes fit at A_v 0.0726, 0.0792, 0.0599 and 3×3 domes at 0.0630, 0.0492, 0.0479;
+/// 2×2 blocks end 2.10–2.14 mm deep free and fit at A_v 0.0363, 0.0372, 0.0391 with 297,
+/// 306 and 294 valleys, and polished 2.11–2.15 mm, A_v 0.0323, 0.0329, 0.0362 with 238,
+/// 205 and 226 valleys; polished 3×3 blocks 1.45–1.55 mm, A_v 0.0332, 0.0343, 0.0330, 236,
+/// 208 and 250 valleys. As built (`max_depth = 2.0`, iteration 0 of the compensation
+/// loop) the spiral's A_v went from 0.0656, 0.0535, 0.0558 (domes) to 0.0382, 0.0367,
+/// 0.0392 (blocks) and 0.0342, 0.0335, 0.0374 (polished blocks), and its as-milled W1
+/// from 1.571°, 1.472°, 1.411° to 1.482°, 1.409°, 1.472° and 1.349°, 1.346°, 1.386°.
 ///
 /// Also tried on the spiral: each count from two seeds (lower A_v on average over six
 /// tile seeds, but the tile's own seed won on the spiral, at twice the time), and 0.7× or
@@ -226,6 +228,13 @@ pub fn anneal_within_depth(
                     seed,
                     &part,
                 )?;
+                // The seams are wrap-around edges of other blocks: mend them by the
+                // whole tile's energy.
+                let a = if schedule.polish {
+                    super::polish_arrangement(a, weights, &part)?
+                } else {
+                    a
+                };
                 (a, k)
             }
         };
@@ -304,6 +313,25 @@ mod tests {
         assert!(domes_for_depth(&s, w, h, 1.0, 1e-3, IntegrateMethod::LeastSquares).is_none());
     }
 
+    /// `share` of the depth of one dome of `samples` on 0.9 mm facets.
+    fn share_of_one_dome(samples: &Samples, w: usize, h: usize, share: f64) -> f64 {
+        let one = integrate(
+            &start_field(&random_arrangement(samples, w, h, 0), 1),
+            0.9,
+            IntegrateMethod::LeastSquares,
+        );
+        share * (one.top_mm() - one.bottom_mm())
+    }
+
+    /// The A_v of an arrangement's L1 heights on 0.9 mm facets fitted within `limit`,
+    /// which they must then meet.
+    fn fitted_a_v(a: &Annealed, limit: f64) -> f64 {
+        let mut f = integrate(&a.field, 0.9, IntegrateMethod::L1);
+        fit_depth(&mut f, limit).unwrap();
+        assert!(f.top_mm() - f.bottom_mm() <= limit);
+        surface_metrics(&f).a_v
+    }
+
     /// The depth-bounded arrangement fits the depth, tries the fitting dome count and one
     /// fewer, and keeps the one with less wall: never more than the fitting count alone.
     #[test]
@@ -318,18 +346,8 @@ mod tests {
             ..Default::default()
         };
         let weights = Weights::default();
-        let one = integrate(
-            &start_field(&random_arrangement(&samples, w, h, 0), 1),
-            0.9,
-            IntegrateMethod::LeastSquares,
-        );
-        let limit = 0.6 * (one.top_mm() - one.bottom_mm());
-        let fitted_a_v = |a: &Annealed| {
-            let mut f = integrate(&a.field, 0.9, IntegrateMethod::L1);
-            fit_depth(&mut f, limit).unwrap();
-            assert!(f.top_mm() - f.bottom_mm() <= limit);
-            surface_metrics(&f).a_v
-        };
+        let limit = share_of_one_dome(&samples, w, h, 0.6);
+        let fitted_a_v = |a: &Annealed| fitted_a_v(a, limit);
         let (k0, _) =
             domes_for_depth(&samples, w, h, 0.9, limit, IntegrateMethod::LeastSquares).unwrap();
         assert!(k0 >= 2, "{k0}");
@@ -357,12 +375,14 @@ mod tests {
 
     /// On a tile with room for blocks, the depth-bounded arrangement keeps exactly the
     /// least wall, once fitted within the depth, of the dome starts and the k×k cyclic
-    /// blocks (off-centre, asymmetric samples on an oblong tile). On these samples the
-    /// candidates are within 6 % of each other and a dome start wins; on the spiral the
-    /// blocks win by 40 % (`domes_harness`, `anneal_within_depth`'s doc).
+    /// blocks, polished (off-centre, asymmetric samples on an oblong tile). On these
+    /// samples the candidates are within 6 % of each other and a dome start wins; on the
+    /// spiral the blocks have about half the domes' wall (`anneal_within_depth`'s doc).
     #[test]
     fn depth_bounded_arrangement_tries_blocks() {
-        use crate::design::arrange::{anneal, blocks::anneal_blocks, Schedule, Weights};
+        use crate::design::arrange::{
+            anneal, blocks::anneal_blocks, polish_arrangement, Schedule, Weights,
+        };
         use crate::types::no_progress;
         let (w, h) = (26, 18);
         // A sunflower over an off-centre annulus of slopes, like a sampling of a spiral's
@@ -383,18 +403,8 @@ mod tests {
             ..Default::default()
         };
         let weights = Weights::default();
-        let one = integrate(
-            &start_field(&random_arrangement(&samples, w, h, 0), 1),
-            0.9,
-            IntegrateMethod::LeastSquares,
-        );
-        let limit = 0.42 * (one.top_mm() - one.bottom_mm());
-        let fitted_a_v = |a: &Annealed| {
-            let mut f = integrate(&a.field, 0.9, IntegrateMethod::L1);
-            fit_depth(&mut f, limit).unwrap();
-            assert!(f.top_mm() - f.bottom_mm() <= limit);
-            surface_metrics(&f).a_v
-        };
+        let limit = share_of_one_dome(&samples, w, h, 0.42);
+        let fitted_a_v = |a: &Annealed| fitted_a_v(a, limit);
         let (k0, _) =
             domes_for_depth(&samples, w, h, 0.9, limit, IntegrateMethod::LeastSquares).unwrap();
         let counts = (k0.saturating_sub(1).max(1))..=k0;
@@ -412,12 +422,12 @@ mod tests {
             .filter(|&k| k >= 2 && h as u32 >= MIN_BLOCK_SIDE * k)
             .map(|k| {
                 let k = k as usize;
-                fitted_a_v(
-                    &no_progress(|p| {
-                        anneal_blocks(&samples, (w, h), (k, k), &weights, &schedule, 5, p)
-                    })
-                    .unwrap(),
-                )
+                let a = no_progress(|p| {
+                    let a = anneal_blocks(&samples, (w, h), (k, k), &weights, &schedule, 5, p)?;
+                    polish_arrangement(a, &weights, p)
+                })
+                .unwrap();
+                fitted_a_v(&a)
             })
             .collect();
         assert!(!blocks.is_empty(), "k0 {k0}");
@@ -483,7 +493,7 @@ mod tests {
             for seed in list("GLINT_DOMES_SEEDS", "2009") {
                 let k = k as usize;
                 let a = no_progress(|p| {
-                    super::super::blocks::anneal_blocks(
+                    let a = super::super::blocks::anneal_blocks(
                         &s,
                         (30, 30),
                         (k, k),
@@ -491,7 +501,8 @@ mod tests {
                         &schedule,
                         seed as u64,
                         p,
-                    )
+                    )?;
+                    super::super::polish_arrangement(a, &wts, p)
                 })
                 .unwrap();
                 let mut f = integrate(&a.field, 1.016, IntegrateMethod::L1);

@@ -257,15 +257,21 @@ pub fn anneal(
         polish(&mut run, weights, progress)?;
     }
     (progress.report)(1.0);
-    let en = energies(&run.state.field, weights);
-    Ok(Annealed {
-        field: run.state.field,
-        energies: en,
-        trace: run.trace,
-        proposals: run.proposals,
-        accepted: run.accepted,
-        max_rel_drift: run.drift,
-    })
+    Ok(run.annealed(weights))
+}
+
+impl Run {
+    /// The run's arrangement with its energies recomputed in full.
+    fn annealed(self, weights: &Weights) -> Annealed {
+        Annealed {
+            energies: energies(&self.state.field, weights),
+            field: self.state.field,
+            trace: self.trace,
+            proposals: self.proposals,
+            accepted: self.accepted,
+            max_rel_drift: self.drift,
+        }
+    }
 }
 
 /// Progress of restarts running side by side: each publishes its proposal count, and the
@@ -509,6 +515,27 @@ fn polish(run: &mut Run, weights: &Weights, progress: &Progress) -> Result<(), C
         energy: en.e,
     });
     Ok(())
+}
+
+/// The greedy polish of [`anneal`], by the whole tile's `weights`, applied to an
+/// arrangement made otherwise (blocks for `max_depth`, whose seams no block's energy saw).
+pub(super) fn polish_arrangement(
+    a: Annealed,
+    weights: &Weights,
+    progress: &Progress,
+) -> Result<Annealed, Cancelled> {
+    let en = energies(&a.field, weights);
+    let mut run = Run {
+        state: ArrangeState::new(a.field),
+        e: en.e,
+        v: en.v_count,
+        trace: a.trace,
+        proposals: a.proposals,
+        accepted: a.accepted,
+        drift: a.max_rel_drift,
+    };
+    polish(&mut run, weights, progress)?;
+    Ok(run.annealed(weights))
 }
 
 /// The spiral's cone on facets of `mm`, at weight 0.3 (the tests' tool term).

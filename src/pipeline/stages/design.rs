@@ -348,8 +348,8 @@ impl Stage for ArrangeStage {
     // (0.007 → 0.0014), and blocks anneal at 0.7× of it (issue 12). 10: blocks price the
     // tool as on 1.016 mm facets, like the temperature probe (issue 14). 11: the tool
     // term's wall foot weighs `w_wall` (issue 12). 12: with max_depth on a whole tile, k×k cyclic
-    // blocks are candidates too (issue 12).
-    const VERSION: u32 = 12;
+    // blocks are candidates too (issue 12). 13: and are polished by the whole tile's energy.
+    const VERSION: u32 = 13;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;

@@ -124,7 +124,7 @@ pub fn domes_for_depth(
 
 /// One arrangement `anneal_within_depth` tries: the whole tile from k×k ordered domes, or
 /// k×k blocks each annealed as its own cyclic tile (`blocks::anneal_blocks`).
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Candidate {
     Domes(u32),
     Blocks(u32),
@@ -133,6 +133,25 @@ enum Candidate {
 /// The fewest facets a side of a block `anneal_within_depth` tries: a cyclic block needs
 /// room for its dome's rows to fall and turn back (the spiral's, measured, are 10 and 15).
 const MIN_BLOCK_SIDE: u32 = 8;
+
+/// What `anneal_within_depth` anneals for a w×h tile whose `k0` domes fit: `k0` and one
+/// fewer domes, the fitting count first (so a tie keeps it), then the same counts as
+/// blocks. A tile arranged block by block (issue 14) costs 100 times as much: `k0` domes
+/// alone.
+fn candidates(w: usize, h: usize, k0: u32) -> Vec<Candidate> {
+    if super::blocks::plan(w, h, 1).is_some() {
+        return vec![Candidate::Domes(k0)];
+    }
+    let fewest = k0.saturating_sub(1).max(1);
+    let mut candidates: Vec<Candidate> = (fewest..=k0).rev().map(Candidate::Domes).collect();
+    candidates.extend(
+        (fewest.max(2)..=k0)
+            .rev()
+            .filter(|&k| (w.min(h) as u32) >= MIN_BLOCK_SIDE * k)
+            .map(Candidate::Blocks),
+    );
+    candidates
+}
 
 /// A depth-bounded arrangement (issue 12). The annealing's energy cannot see the depth,
 /// and the walls the depth then costs vary widely from one start to the next. So the dome
@@ -184,23 +203,7 @@ pub fn anneal_within_depth(
         IntegrateMethod::LeastSquares,
     );
     let k0 = fits.map_or((w.min(h) / 4).max(1) as u32, |(k, _)| k);
-    // Tiles arranged block by block (issue 14) cost 100 times as much: one candidate.
-    let whole = super::blocks::plan(w, h, 1).is_none();
-    let fewest = if whole {
-        k0.saturating_sub(1).max(1)
-    } else {
-        k0
-    };
-    // The fitting count first, so a tie keeps it; then the same counts as blocks.
-    let mut candidates: Vec<Candidate> = (fewest..=k0).rev().map(Candidate::Domes).collect();
-    if whole {
-        candidates.extend(
-            (fewest.max(2)..=k0)
-                .rev()
-                .filter(|&k| (w.min(h) as u32) >= MIN_BLOCK_SIDE * k)
-                .map(Candidate::Blocks),
-        );
-    }
+    let candidates = candidates(w, h, k0);
     let total = candidates.len() as f64;
     let mut best: Option<(f64, Annealed, u32)> = None;
     for (c, &candidate) in candidates.iter().enumerate() {
@@ -311,6 +314,24 @@ mod tests {
         assert_eq!(k, 2);
         assert!((d - d2).abs() < 1e-9);
         assert!(domes_for_depth(&s, w, h, 1.0, 1e-3, IntegrateMethod::LeastSquares).is_none());
+    }
+
+    /// Whole tiles try their fitting dome count and one fewer, as domes and as blocks of
+    /// at least `MIN_BLOCK_SIDE` facets; tiles arranged block by block only the fitting
+    /// count.
+    #[test]
+    fn depth_candidates_are_domes_then_blocks() {
+        use Candidate::{Blocks, Domes};
+        assert_eq!(
+            candidates(30, 30, 3),
+            [Domes(3), Domes(2), Blocks(3), Blocks(2)]
+        );
+        assert_eq!(candidates(30, 17, 3), [Domes(3), Domes(2), Blocks(2)]);
+        assert_eq!(candidates(12, 40, 2), [Domes(2), Domes(1)]);
+        assert_eq!(candidates(30, 30, 1), [Domes(1)]);
+        assert_eq!(candidates(59, 20, 5), [Domes(5), Domes(4)]);
+        assert_eq!(candidates(60, 30, 2), [Domes(2)]);
+        assert_eq!(candidates(300, 300, 4), [Domes(4)]);
     }
 
     /// `share` of the depth of one dome of `samples` on 0.9 mm facets.

@@ -326,7 +326,8 @@ pub struct Variant {
     /// The wall feet's part of `tool_miscut` (the rest is V strips); the tool-aware energy
     /// counts it `w_wall` times.
     pub tool_wall_foot: f64,
-    /// Domes per side of the ordered start.
+    /// Domes per side: of the ordered start, or, under `max_depth`, of the k×k blocks
+    /// annealed as tiles of their own when those fitted with less wall (a block is one dome).
     pub domes: u32,
 }
 

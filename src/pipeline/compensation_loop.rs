@@ -211,9 +211,11 @@ pub(super) fn design_loop(
     };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
-        criterion: "as-milled w1_exact_deg to the reference, the designed A_v within 10 % \
-                    of iteration 0's"
-            .into(),
+        criterion: format!(
+            "as-milled w1_exact_deg to the reference, the designed A_v within {:.0} % of \
+             iteration 0's",
+            DESIGN_TOLERANCE * 100.0
+        ),
         iterations_run: 0,
         chosen: 0,
         as_milled: vec![start],

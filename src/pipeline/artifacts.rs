@@ -21,6 +21,8 @@ pub struct Arranged {
     pub weights: arrange::Weights,
     /// Domes per side of the ordered start (more than 1 to meet `max_depth`).
     pub domes: u32,
+    /// Under `max_depth`: the depth-bounded candidate kept (domes or blocks).
+    pub depth_candidate: Option<arrange::Candidate>,
 }
 
 /// Heights of the annealed arrangement, plus the random arrangement's for reference.

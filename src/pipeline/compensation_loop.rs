@@ -209,6 +209,13 @@ pub(super) fn design_loop(
         let best = best.finish(w, reference)?;
         return Ok(Compensated { best, log: None });
     };
+    // Under `max_depth`, later iterations anneal the start iteration 0 kept: the loop then
+    // compares what was sampled, not which of the depth candidates won on new samples (a
+    // new draw of ±0.15° as-milled W1, and four anneals instead of one).
+    let params = ArrangeParams {
+        depth_candidate: super::value(&w.cx.tile.name, &best.arrange)?.depth_candidate,
+        ..params
+    };
     let mut best_w1 = start.w1_exact_deg;
     let mut log = rm::Compensation {
         criterion: format!(

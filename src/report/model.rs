@@ -329,6 +329,18 @@ pub struct Variant {
     /// Domes per side: of the ordered start, or, under `max_depth`, of the k×k blocks
     /// annealed as tiles of their own when those fitted with less wall (a block is one dome).
     pub domes: u32,
+    /// Under `max_depth`, which depth-bounded arrangement was kept: the whole tile
+    /// annealed from `domes`² ordered domes, or `domes`² blocks annealed as tiles of their
+    /// own. `null` without `max_depth`.
+    pub depth_start: Option<DepthStart>,
+}
+
+/// The kinds of depth-bounded arrangement (`tool_aware.*.depth_start`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthStart {
+    Domes,
+    Blocks,
 }
 
 /// How close a simulated reflection is to the reference (paper §3.4).

@@ -124,10 +124,20 @@ pub fn domes_for_depth(
 
 /// One arrangement `anneal_within_depth` tries: the whole tile from k×k ordered domes, or
 /// k×k blocks each annealed as its own cyclic tile (`blocks::anneal_blocks`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Candidate {
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Candidate {
     Domes(u32),
     Blocks(u32),
+}
+
+impl Candidate {
+    /// Domes per side (a block is one dome).
+    pub fn domes(self) -> u32 {
+        match self {
+            Candidate::Domes(k) | Candidate::Blocks(k) => k,
+        }
+    }
 }
 
 /// The fewest facets a side of a block `anneal_within_depth` tries: a cyclic block needs
@@ -163,8 +173,8 @@ fn candidates(w: usize, h: usize, k0: u32) -> Vec<Candidate> {
 /// facets a side) and then polished by the whole tile's energy (the seams are other
 /// blocks' wrap-around edges; with `Schedule::polish`). The one whose L1 heights, fitted
 /// within the depth, have the least A_v is kept (the earlier candidate on ties: domes
-/// before blocks, the larger count first). Deterministic. Returns the arrangement and its
-/// dome count (a block is one dome). Tiles of two or more 30×30 blocks (issue 14) anneal
+/// before blocks, the larger count first). Deterministic. Returns the arrangement and the
+/// candidate kept. Tiles of two or more 30×30 blocks (issue 14) anneal
 /// once, from `domes_for_depth`'s count.
 ///
 /// Why blocks: a whole-tile anneal does not keep its start's depth (the tool-aware
@@ -182,6 +192,10 @@ fn candidates(w: usize, h: usize, k0: u32) -> Vec<Candidate> {
 /// Also tried on the spiral: each count from two seeds (lower A_v on average over six
 /// tile seeds, but the tile's own seed won on the spiral, at twice the time), and 0.7× or
 /// 1.5× the temperatures (no better over seeds).
+///
+/// `only` anneals that candidate alone: the compensation loop's later iterations reuse
+/// the one iteration 0 kept, so an iteration differs from the last by what it sampled, not
+/// by which start won (and costs one anneal instead of four).
 #[allow(clippy::too_many_arguments)]
 pub fn anneal_within_depth(
     samples: &Samples,
@@ -192,33 +206,39 @@ pub fn anneal_within_depth(
     seed: u64,
     facet_size_mm: f64,
     max_depth_mm: f64,
+    only: Option<Candidate>,
     progress: &Progress,
-) -> Result<(Annealed, u32), Cancelled> {
-    let fits = domes_for_depth(
-        samples,
-        w,
-        h,
-        facet_size_mm,
-        max_depth_mm,
-        IntegrateMethod::LeastSquares,
-    );
-    let k0 = fits.map_or((w.min(h) / 4).max(1) as u32, |(k, _)| k);
-    let candidates = candidates(w, h, k0);
+) -> Result<(Annealed, Candidate), Cancelled> {
+    let candidates = match only {
+        Some(c) => vec![c],
+        None => {
+            let fits = domes_for_depth(
+                samples,
+                w,
+                h,
+                facet_size_mm,
+                max_depth_mm,
+                IntegrateMethod::LeastSquares,
+            );
+            let k0 = fits.map_or((w.min(h) / 4).max(1) as u32, |(k, _)| k);
+            candidates(w, h, k0)
+        }
+    };
     let total = candidates.len() as f64;
-    let mut best: Option<(f64, Annealed, u32)> = None;
+    let mut best: Option<(f64, Annealed, Candidate)> = None;
     for (c, &candidate) in candidates.iter().enumerate() {
         let report = |f: f64| (progress.report)((c as f64 + f) / total);
         let part = Progress {
             cancel: progress.cancel,
             report: &report,
         };
-        let (a, k) = match candidate {
+        let a = match candidate {
             Candidate::Domes(k) => {
                 let sc = Schedule {
                     domes: k,
                     ..*schedule
                 };
-                (anneal(samples, w, h, weights, &sc, seed, &part)?, k)
+                anneal(samples, w, h, weights, &sc, seed, &part)?
             }
             Candidate::Blocks(k) => {
                 let k_us = k as usize;
@@ -233,12 +253,11 @@ pub fn anneal_within_depth(
                 )?;
                 // The seams are wrap-around edges of other blocks: mend them by the
                 // whole tile's energy.
-                let a = if schedule.polish {
+                if schedule.polish {
                     super::polish_arrangement(a, weights, &part)?
                 } else {
                     a
-                };
-                (a, k)
+                }
             }
         };
         let mut f = integrate(&a.field, facet_size_mm, IntegrateMethod::L1);
@@ -248,11 +267,11 @@ pub fn anneal_within_depth(
             Err(_) => f64::INFINITY,
         };
         if best.as_ref().is_none_or(|(b, _, _)| a_v < *b) {
-            best = Some((a_v, a, k));
+            best = Some((a_v, a, candidate));
         }
     }
-    let (_, a, k) = best.expect("at least one candidate");
-    Ok((a, k))
+    let (_, a, candidate) = best.expect("at least one candidate");
+    Ok((a, candidate))
 }
 
 #[cfg(test)]
@@ -372,11 +391,31 @@ mod tests {
         let (k0, _) =
             domes_for_depth(&samples, w, h, 0.9, limit, IntegrateMethod::LeastSquares).unwrap();
         assert!(k0 >= 2, "{k0}");
-        let (a, k) = no_progress(|p| {
-            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, p)
+        let (a, kept) = no_progress(|p| {
+            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, None, p)
         })
         .unwrap();
+        let k = kept.domes();
         assert!(k == k0 || k + 1 == k0, "{k} vs {k0}");
+        // The compensation loop's later iterations anneal the kept candidate alone: on the
+        // same samples that is the same arrangement.
+        let (again, c) = no_progress(|p| {
+            anneal_within_depth(
+                &samples,
+                w,
+                h,
+                &weights,
+                &schedule,
+                5,
+                0.9,
+                limit,
+                Some(kept),
+                p,
+            )
+        })
+        .unwrap();
+        assert_eq!(c, kept);
+        assert_eq!(again.field, a.field);
         let alone = no_progress(|p| {
             let sc = Schedule {
                 domes: k0,
@@ -454,7 +493,7 @@ mod tests {
         assert!(!blocks.is_empty(), "k0 {k0}");
         let least = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
         let (a, _) = no_progress(|p| {
-            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, p)
+            anneal_within_depth(&samples, w, h, &weights, &schedule, 5, 0.9, limit, None, p)
         })
         .unwrap();
         let kept = fitted_a_v(&a);
@@ -497,14 +536,15 @@ mod tests {
         if env("GLINT_DOMES_SELECT", "0") == "1" {
             for seed in list("GLINT_DOMES_SEEDS", "2009") {
                 let (a, k) = no_progress(|p| {
-                    anneal_within_depth(&s, 30, 30, &wts, &schedule, seed as u64, 1.016, depth, p)
+                    let seed = seed as u64;
+                    anneal_within_depth(&s, 30, 30, &wts, &schedule, seed, 1.016, depth, None, p)
                 })
                 .unwrap();
                 let mut f = integrate(&a.field, 1.016, IntegrateMethod::L1);
                 fit_depth(&mut f, depth).unwrap();
                 let m = surface_metrics(&f);
                 println!(
-                    "selected seed {seed}: k {k} A_v {:.4} depth {:.4} V {}",
+                    "selected seed {seed}: {k:?} A_v {:.4} depth {:.4} V {}",
                     m.a_v, m.depth_mm, m.v_count
                 );
             }

@@ -21,7 +21,7 @@ mod energy;
 pub mod tool_energy;
 
 use best::{BestTracker, Move};
-pub use domes::{anneal_within_depth, domes_for_depth};
+pub use domes::{anneal_within_depth, domes_for_depth, Candidate};
 pub use energy::{delta_energy, delta_energy_lines, energies, ArrangeState, Energies, Weights};
 use energy::{delta_lines, delta_parts};
 pub use tool_energy::{ToolSection, ToolTerm};

@@ -300,6 +300,10 @@ pub struct ArrangeParams {
     pub tool: Option<Sourced<ToolDef>>,
     #[serde(flatten)]
     pub units: Option<Sourced<Units>>,
+    /// Under `max_depth`: anneal this candidate alone instead of searching (the
+    /// compensation loop's later iterations reuse the one iteration 0 kept).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_candidate: Option<arrange::Candidate>,
 }
 
 impl ArrangeParams {
@@ -328,6 +332,7 @@ impl FromTile for ArrangeParams {
             max_depth: cx.design_key("max_depth", |d| &d.max_depth),
             tool: aware.then(|| cx.tool()),
             units: aware.then(|| cx.units()),
+            depth_candidate: None,
         }
     }
 }
@@ -349,7 +354,8 @@ impl Stage for ArrangeStage {
     // tool as on 1.016 mm facets, like the temperature probe (issue 14). 11: the tool
     // term's wall foot weighs `w_wall` (issue 12). 12: with max_depth on a whole tile, k×k cyclic
     // blocks are candidates too (issue 12). 13: and are polished by the whole tile's energy.
-    const VERSION: u32 = 13;
+    // 14: the output names the depth candidate kept, which a parameter can fix (issue 12).
+    const VERSION: u32 = 14;
     const LONG: bool = true;
     type Params = ArrangeParams;
     type Inputs<'a> = ArrangeIn<'a>;
@@ -387,9 +393,9 @@ impl Stage for ArrangeStage {
             }
         }
         let seed = *p.seed;
-        let annealed = match *p.max_depth {
+        let (annealed, depth_candidate) = match *p.max_depth {
             Some(max_depth) => {
-                let (a, k) = arrange::anneal_within_depth(
+                let (a, c) = arrange::anneal_within_depth(
                     samples,
                     w,
                     h,
@@ -398,12 +404,16 @@ impl Stage for ArrangeStage {
                     seed,
                     s,
                     max_depth,
+                    p.depth_candidate,
                     ctx.progress,
                 )?;
-                schedule.domes = k;
-                a
+                schedule.domes = c.domes();
+                (a, Some(c))
             }
-            None => arrange::anneal(samples, w, h, &weights, &schedule, seed, ctx.progress)?,
+            None => (
+                arrange::anneal(samples, w, h, &weights, &schedule, seed, ctx.progress)?,
+                None,
+            ),
         };
         let random = arrange::random_arrangement(samples, w, h, seed ^ 0x5eed_0f7a_4d0e);
         let random_energies = arrange::energies(&random, &weights);
@@ -413,6 +423,7 @@ impl Stage for ArrangeStage {
             random_energies,
             weights,
             domes: schedule.domes,
+            depth_candidate,
         })
     }
 }

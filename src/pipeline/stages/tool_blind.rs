@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::failed;
-use crate::design::arrange::{ToolSection, ToolTerm, Weights};
+use crate::design::arrange::{Candidate, ToolSection, ToolTerm, Weights};
 use crate::engine::{Stage, StageCtx, StageError};
 use crate::inputs;
 use crate::pipeline::artifacts::{Arranged, GcodeOut, Integrated, SimOut};
@@ -104,6 +104,10 @@ pub fn variant(
         tool_miscut: measured.t,
         tool_wall_foot: measured.t - strips.t,
         domes: arranged.domes,
+        depth_start: arranged.depth_candidate.map(|c| match c {
+            Candidate::Domes(_) => rm::DepthStart::Domes,
+            Candidate::Blocks(_) => rm::DepthStart::Blocks,
+        }),
     }
 }
 
@@ -134,7 +138,8 @@ pub(crate) fn fidelity(s: &SimOut, w1_to_target_deg: Option<f64>) -> Option<rm::
 impl Stage for ToolBlindStage {
     const NAME: &'static str = "tool-blind";
     // 2: each variant also reports the wall feet's part of the mis-cut (issue 12).
-    const VERSION: u32 = 2;
+    // 3: and, under max_depth, whether domes or blocks were kept (issue 12).
+    const VERSION: u32 = 3;
     type Params = ToolBlindParams;
     // (w1-to-target of the same chain, so the fidelity fields match `fidelity`'s.)
     type Inputs<'a> = ToolBlindIn<'a>;

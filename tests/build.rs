@@ -668,6 +668,7 @@ fn tool_aware_comparison_and_max_depth() {
             assert!(t[v][s]["central_excess"].is_number(), "{v}.{s}");
         }
         assert!(t[v]["minutes"].as_f64().unwrap() > 0.0);
+        assert!(t[v]["depth_start"].is_null(), "{v}: no max_depth");
     }
     // The tile's own figures are the "on" ones; the tool-blind arrangement is another.
     assert_eq!(t["on"]["milled"]["l1"], on["fidelity"]["milled"]["l1"]);
@@ -713,6 +714,10 @@ fn tool_aware_comparison_and_max_depth() {
     for v in ["on", "off"] {
         let depth = d["tool_aware"][v]["depth_mm"].as_f64().unwrap();
         assert!(depth <= limit && depth > 0.0, "{v}: {depth} vs {limit}");
+        // Which depth-bounded arrangement was kept, and for how many domes a side.
+        let start = d["tool_aware"][v]["depth_start"].as_str().unwrap();
+        assert!(["domes", "blocks"].contains(&start), "{v}: {start}");
+        assert!(d["tool_aware"][v]["domes"].as_u64().unwrap() >= 1);
     }
 
     // No arrangement fits a facet that alone spans more: exit 2 at the key, saying how much.

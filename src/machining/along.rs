@@ -15,8 +15,9 @@
 //! one variable, so each facet's largest rise is found by golden-section search to
 //! ~10⁻⁷ of the step. Cheap tests skip most facets: a facet whose highest corner, lowered
 //! by the profile at its distance from the step, cannot reach the lower end of the chord;
-//! a facet touched in its interior at both ends, where G_F is linear; and, during the
-//! search, as soon as concavity bounds the rise below [`INSERT_MM`].
+//! a facet whose unclipped plane, touched at the tool's best offset (a linear upper bound of
+//! G_F), stays within [`INSERT_MM`] of the chord at both ends; and, during the search, as
+//! soon as concavity bounds the rise below [`INSERT_MM`].
 
 use super::dropcutter::Dropper;
 use super::Axis;
@@ -114,14 +115,16 @@ impl Dropper {
                     if gap > c.reach || fd.hmax - c.f(gap) <= zmin {
                         continue;
                     }
-                    // Touched in its interior at both ends: linear in between, never above
-                    // a chord whose ends are at or above it.
-                    let interior = |t: f64| {
+                    // The facet's unclipped plane bounds its touch by a linear function of
+                    // the position, so that bound's rise above the chord is largest at an
+                    // end. It settles a facet touched in its interior at both ends (where
+                    // the bound is the touch, at or below the drop surface) and one beyond a
+                    // convex edge, whose plane runs under the tool.
+                    let bound_rise = |t: f64| {
                         let (x, y) = line.xy(t);
-                        let (sx, sy) = (x - ox + fd.offx, y - oy + fd.offy);
-                        sx >= fd.x0 && sx <= fd.x0 + s && sy >= fd.y0 && sy <= fd.y0 + s
+                        fd.plane_bound(x - ox, y - oy) - chord(t)
                     };
-                    if interior(lo) && interior(hi) {
+                    if bound_rise(lo) <= INSERT_MM && bound_rise(hi) <= INSERT_MM {
                         continue;
                     }
                     // Where the facet is within reach at all.

@@ -37,6 +37,9 @@ pub(super) struct FacetData {
     pub offx: f64,
     pub offy: f64,
     f_off: f64,
+    /// Offset of the reach disk's uphill rim point from the tool axis (`None` on a level
+    /// facet): a constant per facet, computed once rather than with a `hypot` per touch.
+    rim: Option<(f64, f64)>,
 }
 
 /// Drop-cutter engine for one field and one tool (precomputed, shareable across threads).
@@ -49,6 +52,17 @@ pub(crate) struct Dropper {
     pub(super) s: f64,
     pub cutter: Cutter,
     pub top: f64,
+}
+
+impl FacetData {
+    /// The highest the tool at axis (cx, cy) (facet's tile copy) could touch this facet's
+    /// plane anywhere in its reach, the square ignored: h(c + offset) − f(offset), the
+    /// unconstrained maximum. Linear in the tool position, and never below
+    /// [`Dropper::touch`], which maximises the same concave g over less.
+    #[inline]
+    pub(super) fn plane_bound(&self, cx: f64, cy: f64) -> f64 {
+        self.z0 + self.p * (cx + self.offx) + self.q * (cy + self.offy) - self.f_off
+    }
 }
 
 impl Dropper {
@@ -79,6 +93,7 @@ impl Dropper {
                     offx,
                     offy,
                     f_off: cutter.f(d),
+                    rim: (m > 0.0).then(|| (cutter.reach * p / m, cutter.reach * q / m)),
                 }
             })
             .collect::<Vec<_>>();
@@ -131,6 +146,8 @@ impl Dropper {
         let mut out = f64::NEG_INFINITY;
         let r2 = c.reach * c.reach;
         // Edges along x (y = y0, y1): slope p; foot point at x = cx, distance e = |y − cy|.
+        // Distances by √(u² + e²), not `hypot`: both are below a millimetre or so, far from
+        // overflow, and libm's hypot was a fifth of the drop-cutter's time (perf).
         for ye in [fd.y0, y1] {
             let e = (ye - cy).abs();
             if e > c.reach {
@@ -142,7 +159,7 @@ impl Dropper {
                 continue;
             }
             let x = (cx + c.edge_argmax(fd.p, e)).clamp(lo, hi);
-            let r = (x - cx).hypot(e);
+            let r = ((x - cx) * (x - cx) + e * e).sqrt();
             out = out.max(plane(x, ye) - c.f(r));
         }
         // Edges along y (x = x0, x1): slope q.
@@ -157,13 +174,12 @@ impl Dropper {
                 continue;
             }
             let y = (cy + c.edge_argmax(fd.q, e)).clamp(lo, hi);
-            let r = (y - cy).hypot(e);
+            let r = ((y - cy) * (y - cy) + e * e).sqrt();
             out = out.max(plane(xe, y) - c.f(r));
         }
         // The rim of the reach disk, in the uphill direction.
-        let m = fd.p.hypot(fd.q);
-        if m > 0.0 {
-            let (rx, ry) = (cx + c.reach * fd.p / m, cy + c.reach * fd.q / m);
+        if let Some((dx, dy)) = fd.rim {
+            let (rx, ry) = (cx + dx, cy + dy);
             if rx >= fd.x0 && rx <= x1 && ry >= fd.y0 && ry <= y1 {
                 out = out.max(plane(rx, ry) - c.f(c.reach));
             }
@@ -276,8 +292,35 @@ mod tests {
     use crate::machining::testutil::{brute_drop, random_field, random_tool};
     use crate::machining::{drop_cutter, PassSet, PathParams};
     use crate::types::{no_progress, ToolShape};
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
+
+    /// The unclipped plane's bound (`along`'s cheap test) is never below the touch, for
+    /// every tool kind, positions inside, beside and far from the facet, and slopes steeper
+    /// than a cone's flank.
+    #[test]
+    fn plane_bound_is_never_below_the_touch() {
+        let mut rng = Pcg64::seed_from_u64(17);
+        let mut touched = 0;
+        for case in 0..300 {
+            let field = random_field(&mut rng, 3, 2, 0.7, if case % 2 == 0 { 0.5 } else { 4.0 });
+            let tool = random_tool(&mut rng, case % 3);
+            let d = Dropper::new(&field, &tool).unwrap();
+            for fd in &d.facets {
+                for _ in 0..20 {
+                    let cx = fd.x0 + rng.gen_range(-1.5..2.5) * d.s;
+                    let cy = fd.y0 + rng.gen_range(-1.5..2.5) * d.s;
+                    let t = d.touch(fd, cx, cy, f64::NEG_INFINITY);
+                    if t.is_finite() {
+                        touched += 1;
+                        let b = fd.plane_bound(cx, cy);
+                        assert!(b >= t - 1e-12, "case {case}: bound {b} < touch {t}");
+                    }
+                }
+            }
+        }
+        assert!(touched > 10_000, "{touched}");
+    }
 
     #[test]
     fn matches_brute_force_on_random_fields() {

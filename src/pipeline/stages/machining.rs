@@ -160,7 +160,8 @@ impl Stage for DropCutterStage {
     const NAME: &'static str = "dropcutter";
     // 3: the lines are a blob (`machining::stream`, layout 1) written a band of lines at a
     //    time, the output only their metadata (issue 14); same lines.
-    const VERSION: u32 = 3;
+    // 4: edge distances by √(u² + e²) instead of `hypot` (speed): the same lines to an ulp.
+    const VERSION: u32 = 4;
     const LONG: bool = true;
     type Params = DropCutterParams;
     type Inputs<'a> = DropCutterIn<'a>;

@@ -260,6 +260,11 @@ pub fn anneal_within_depth(
                 }
             }
         };
+        // A lone candidate (reused, or a tile arranged block by block) is kept unscored:
+        // the integrate stage fits it within the depth anyway.
+        if candidates.len() == 1 {
+            return Ok((a, candidate));
+        }
         let mut f = integrate(&a.field, facet_size_mm, IntegrateMethod::L1);
         // The stage refuses a sample too steep for the depth before it anneals.
         let a_v = match fit_depth(&mut f, max_depth_mm) {
